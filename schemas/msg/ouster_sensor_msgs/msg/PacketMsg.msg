@@ -1,0 +1,2 @@
+# ouster_sensor_msgs/msg/PacketMsg: one raw Ouster UDP payload (lidar or IMU packet).
+uint8[] buf

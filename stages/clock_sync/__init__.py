@@ -1,0 +1,1 @@
+"""stages/clock_sync package."""
