@@ -1,0 +1,341 @@
+"""Shard store: a stage's output directory of Parquet (zstd) and NPZ shards, completed by `_manifest.json`.
+
+Writing is staged: everything goes into a hidden sibling directory `.<name>.partial-<pid>`; on success the
+manifest is written last (temp file + rename) and the staging directory is renamed onto the final path. A writer
+that dies leaves only a `.partial` directory, which no reader opens and the next writer deletes. A directory
+without a valid manifest, or with a schema version this code does not know, is refused with the reason.
+
+Tables are appended in batches and flushed to `part-NNNNN.parquet` files of at most `rows_per_part` rows, so
+memory stays bounded whatever the stream length. Same inputs give byte-identical files (no timestamps inside).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import shutil
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.errors import ShardError
+from pipeline.version import code_version
+from schemas.shards import KNOWN_SCHEMA_VERSIONS, SCHEMA_VERSION
+
+MANIFEST_NAME = "_manifest.json"
+DEFAULT_ROWS_PER_PART = 1_000_000
+
+
+def sha256_file(path: Path) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with tmp.open("wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class TableWriter:
+    """Appends record batches of one stream to Parquet parts of bounded size (zstd, fixed schema)."""
+
+    def __init__(self, directory: Path, schema: pa.Schema, rows_per_part: int) -> None:
+        self.directory = directory
+        self.schema = schema
+        self.rows_per_part = rows_per_part
+        self.rows = 0
+        self.parts: list[str] = []
+        self._pending: list[pa.Table] = []
+        self._pending_rows = 0
+        directory.mkdir(parents=True, exist_ok=True)
+
+    def append(self, columns: Mapping[str, Any] | pa.Table) -> None:
+        """Append rows given as a table or a mapping of column name -> 1-D array (cast to the schema)."""
+        table = columns if isinstance(columns, pa.Table) else pa.table(dict(columns))
+        missing = set(self.schema.names) - set(table.column_names)
+        extra = set(table.column_names) - set(self.schema.names)
+        if missing or extra:
+            raise ShardError(
+                f"{self.directory}: rows do not match the stream schema (missing {sorted(missing)}, "
+                f"unexpected {sorted(extra)}); fix the stage code that builds them"
+            )
+        table = table.select(self.schema.names).cast(self.schema, safe=True)
+        if table.num_rows == 0:
+            return
+        self._pending.append(table)
+        self._pending_rows += table.num_rows
+        while self._pending_rows >= self.rows_per_part:
+            self._flush(self.rows_per_part)
+
+    def _flush(self, n_rows: int) -> None:
+        table = pa.concat_tables(self._pending)
+        head, rest = table.slice(0, n_rows), table.slice(n_rows)
+        name = f"part-{len(self.parts):05d}.parquet"
+        pq.write_table(head, self.directory / name, compression="zstd", write_statistics=True)
+        self.parts.append(name)
+        self.rows += head.num_rows
+        self._pending = [rest] if rest.num_rows else []
+        self._pending_rows = rest.num_rows
+
+    def close(self) -> None:
+        """Flush the remaining rows (an empty stream still gets one empty part, so its schema is on disk)."""
+        if self._pending_rows or not self.parts:
+            self._pending = self._pending or [self.schema.empty_table()]
+            self._flush(self._pending_rows)
+
+
+@dataclass
+class _StreamRecord:
+    kind: str
+    files: list[str] = field(default_factory=list)
+    rows: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class ShardWriter:
+    """Writes one stage output directory atomically; see the module docstring.
+
+    Args:
+        out_dir: the final output directory (replaced when the writer completes).
+        stage: stage name recorded in the manifest.
+        params: the stage parameters as a JSON-able mapping (hashed into the manifest).
+        inputs: input shard directories (their manifests' SHA-256 go into the manifest) or input files.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | Path,
+        stage: str,
+        params: Mapping[str, Any],
+        inputs: Mapping[str, str | Path] | None = None,
+        rows_per_part: int = DEFAULT_ROWS_PER_PART,
+    ) -> None:
+        self.out_dir = Path(out_dir)
+        self.stage = stage
+        self.params = dict(params)
+        self.inputs = {k: Path(v) for k, v in (inputs or {}).items()}
+        self.rows_per_part = rows_per_part
+        self.staging = self.out_dir.with_name(f".{self.out_dir.name}.partial-{os.getpid()}")
+        self.streams: dict[str, _StreamRecord] = {}
+        self.warnings: list[str] = []
+        self.qa: dict[str, Any] = {}
+        self._tables: dict[str, TableWriter] = {}
+
+    def __enter__(self) -> ShardWriter:
+        self.out_dir.parent.mkdir(parents=True, exist_ok=True)
+        for stale in self.out_dir.parent.glob(f".{self.out_dir.name}.partial-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        self.staging.mkdir()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self._commit()
+        else:
+            shutil.rmtree(self.staging, ignore_errors=True)
+
+    @property
+    def path(self) -> Path:
+        """Where files are staged now (stage code writes extra files, e.g. videos, below this directory)."""
+        return self.staging
+
+    def _stream(self, name: str, kind: str) -> _StreamRecord:
+        rec = self.streams.setdefault(name, _StreamRecord(kind))
+        if rec.kind != kind:
+            raise ShardError(f"stream {name!r} written as both {rec.kind} and {kind}")
+        return rec
+
+    def table(self, stream: str, schema: pa.Schema) -> TableWriter:
+        """The Parquet writer of `stream` (a sub-directory such as ``event_camera_0/cd``), created on first use."""
+        if stream not in self._tables:
+            self._stream(stream, "parquet")
+            self._tables[stream] = TableWriter(self.staging / stream, schema, self.rows_per_part)
+        return self._tables[stream]
+
+    def write_npz(self, stream: str, name: str, **arrays: np.ndarray) -> None:
+        """Write one NPZ shard `<stream>/<name>.npz` (uncompressed members; deterministic bytes)."""
+        rec = self._stream(stream, "npz")
+        directory = self.staging / stream
+        directory.mkdir(parents=True, exist_ok=True)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        _atomic_write_bytes(directory / f"{name}.npz", buf.getvalue())
+        rec.files.append(f"{name}.npz")
+
+    def add_file(self, stream: str, relpath: str, kind: str = "file") -> Path:
+        """Register a file that stage code writes itself under the staging directory; returns its path."""
+        rec = self._stream(stream, kind)
+        rec.files.append(relpath)
+        path = self.staging / stream / relpath
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def count(self, stream: str, key: str, n: int = 1) -> None:
+        """Add `n` to counter `key` of `stream` (e.g. messages, malformed, skipped)."""
+        counts = self.streams.setdefault(stream, _StreamRecord("info")).counts
+        counts[key] = counts.get(key, 0) + int(n)
+
+    def set_info(self, stream: str, **info: Any) -> None:
+        """Record JSON-able facts about `stream` (type, time range, rate, gaps...)."""
+        self.streams.setdefault(stream, _StreamRecord("info")).info.update(info)
+
+    def warn(self, message: str) -> None:
+        """Record a warning in the manifest."""
+        self.warnings.append(message)
+
+    def _commit(self) -> None:
+        for name, writer in self._tables.items():
+            writer.close()
+            rec = self.streams[name]
+            rec.files, rec.rows = list(writer.parts), writer.rows
+        manifest = {
+            "schema_version": SCHEMA_VERSION,
+            "stage": self.stage,
+            "code_version": code_version(),
+            "params_hash": params_hash(self.params),
+            "params": self.params,
+            "inputs": {k: input_hash(v) for k, v in sorted(self.inputs.items())},
+            "streams": {
+                k: {"kind": r.kind, "files": r.files, "rows": r.rows, "counts": r.counts, "info": r.info}
+                for k, r in sorted(self.streams.items())
+            },
+            "qa": self.qa,
+            "warnings": self.warnings,
+        }
+        data = json.dumps(manifest, indent=2, sort_keys=True, default=_json_default).encode()
+        _atomic_write_bytes(self.staging / MANIFEST_NAME, data)
+        if self.out_dir.exists():
+            shutil.rmtree(self.out_dir)
+        os.replace(self.staging, self.out_dir)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot store {type(value).__name__} in a manifest")
+
+
+def params_hash(params: Mapping[str, Any]) -> str:
+    """SHA-256 of the canonical JSON of a stage's parameters."""
+    text = json.dumps(params, sort_keys=True, separators=(",", ":"), default=_json_default)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def input_hash(path: Path) -> str:
+    """Hash of an input: the SHA-256 of a shard directory's manifest, or of a file's bytes."""
+    if path.is_dir():
+        manifest = path / MANIFEST_NAME
+        if manifest.is_file():
+            return sha256_file(manifest)
+        digest = hashlib.sha256()
+        for child in sorted(p for p in path.rglob("*") if p.is_file()):
+            digest.update(str(child.relative_to(path)).encode())
+            digest.update(sha256_file(child).encode())
+        return digest.hexdigest()
+    if path.is_file():
+        return sha256_file(path)
+    raise ShardError(f"input {path} does not exist; run the stage that produces it first")
+
+
+class ShardSet:
+    """A completed stage output directory, validated on open (see `open_shards`)."""
+
+    def __init__(self, directory: Path, manifest: dict[str, Any]) -> None:
+        self.directory = directory
+        self.manifest = manifest
+
+    @property
+    def streams(self) -> dict[str, dict[str, Any]]:
+        """Stream name -> its manifest record (kind, files, rows, counts, info)."""
+        return self.manifest["streams"]
+
+    def _record(self, stream: str) -> dict[str, Any]:
+        if stream not in self.streams:
+            raise ShardError(
+                f"{self.directory}: no stream {stream!r}; it has {sorted(self.streams)}. "
+                "Check the stream name or rerun the producing stage."
+            )
+        return self.streams[stream]
+
+    def parquet_files(self, stream: str) -> list[Path]:
+        """The Parquet parts of `stream`, in order."""
+        rec = self._record(stream)
+        return [self.directory / stream / f for f in rec["files"]]
+
+    def read_table(self, stream: str, columns: list[str] | None = None) -> pa.Table:
+        """The whole stream as one table (use `iter_batches` for streams that may not fit in memory)."""
+        tables = [pq.read_table(p, columns=columns) for p in self.parquet_files(stream)]
+        return pa.concat_tables(tables)
+
+    def iter_batches(
+        self, stream: str, columns: list[str] | None = None, batch_rows: int = 1 << 20
+    ) -> Iterator[pa.RecordBatch]:
+        """Record batches of `stream` in order, at most `batch_rows` rows each (bounded memory)."""
+        for path in self.parquet_files(stream):
+            yield from pq.ParquetFile(path).iter_batches(batch_size=batch_rows, columns=columns)
+
+    def npz(self, stream: str, name: str) -> dict[str, np.ndarray]:
+        """Arrays of NPZ shard `<stream>/<name>.npz`."""
+        rec = self._record(stream)
+        if f"{name}.npz" not in rec["files"]:
+            raise ShardError(f"{self.directory}/{stream}: no NPZ shard {name!r} in the manifest")
+        with np.load(self.directory / stream / f"{name}.npz") as data:
+            return {k: data[k] for k in data.files}
+
+    def file(self, stream: str, relpath: str) -> Path:
+        """Path of a registered non-tabular file (e.g. a video) of `stream`."""
+        rec = self._record(stream)
+        if relpath not in rec["files"]:
+            raise ShardError(f"{self.directory}/{stream}: no file {relpath!r} in the manifest")
+        return self.directory / stream / relpath
+
+
+def open_shards(directory: str | Path, stage: str | None = None) -> ShardSet:
+    """Open a completed stage output; refuses (ShardError, with the reason) anything incomplete or unknown."""
+    directory = Path(directory)
+    manifest_path = directory / MANIFEST_NAME
+    if not directory.is_dir():
+        raise ShardError(f"{directory}: no such shard directory; run the stage that produces it first")
+    if not manifest_path.is_file():
+        raise ShardError(
+            f"{directory}: no {MANIFEST_NAME}, so the output is incomplete (its writer did not finish); "
+            "rerun the stage that produces it"
+        )
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ShardError(
+            f"{manifest_path}: not valid JSON ({err}); rerun the stage that produces it"
+        ) from None
+    version = manifest.get("schema_version") if isinstance(manifest, dict) else None
+    if version not in KNOWN_SCHEMA_VERSIONS:
+        raise ShardError(
+            f"{manifest_path}: schema version {version!r} is not one this code reads "
+            f"({sorted(KNOWN_SCHEMA_VERSIONS)}); rerun the producing stage with this version of octosense"
+        )
+    if stage is not None and manifest.get("stage") != stage:
+        raise ShardError(f"{manifest_path}: written by stage {manifest.get('stage')!r}, expected {stage!r}")
+    return ShardSet(directory, manifest)
