@@ -79,6 +79,26 @@ def info(bag: Path) -> None:
     sys.exit(print_bag_info(bag))
 
 
+@octo.command()
+@click.option("--preset", type=click.Choice(["sync", "mini", "full"]), required=True, help="What to simulate.")
+@click.option("--seed", type=int, required=True, help="Seed of the world, drive, clocks and noise.")
+@click.option("--duration", type=float, default=None, help="Seconds to record (default: the preset's).")
+@click.option("--faults", default="", help="Comma-separated faults to inject (see stages/simulate/faults.py).")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Output directory (replaced).")
+def simulate(preset: str, seed: int, duration: float | None, faults: str, out: Path) -> None:
+    """Simulate a rig recording: OUT/bag (ROS 2 MCAP), OUT/rig (rig bundle), OUT/truth (ground truth)."""
+    from stages.simulate.faults import parse_faults
+    from stages.simulate.presets import get_preset
+    from stages.simulate.run import simulate as run_simulation
+
+    try:
+        chosen, fault_names = get_preset(preset, duration), parse_faults(faults)
+    except ValueError as err:
+        raise click.BadParameter(str(err)) from None
+    counts = run_simulation(chosen, seed, fault_names, out)
+    click.echo(f"wrote {out}: {sum(counts.values())} messages on {len(counts)} topics")
+
+
 def main() -> None:
     """Console entry point."""
     try:

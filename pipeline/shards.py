@@ -171,13 +171,13 @@ class ShardWriter:
             self._tables[stream] = TableWriter(self.staging / stream, schema, self.rows_per_part)
         return self._tables[stream]
 
-    def write_npz(self, stream: str, name: str, **arrays: np.ndarray) -> None:
-        """Write one NPZ shard `<stream>/<name>.npz` (uncompressed members; deterministic bytes)."""
+    def write_npz(self, stream: str, name: str, compressed: bool = False, **arrays: np.ndarray) -> None:
+        """Write one NPZ shard `<stream>/<name>.npz` (deflate members when `compressed`; deterministic bytes)."""
         rec = self._stream(stream, "npz")
         directory = self.staging / stream
         directory.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
-        np.savez(buf, **arrays)
+        (np.savez_compressed if compressed else np.savez)(buf, **arrays)
         _atomic_write_bytes(directory / f"{name}.npz", buf.getvalue())
         rec.files.append(f"{name}.npz")
 
