@@ -14,8 +14,9 @@ SIM_DBC = Path(__file__).resolve().parents[3] / "schemas" / "dbc" / "octosense_s
 MAZDA = "opendbc_mazda_2017/mazda_2017.dbc"
 
 
-def frames_of(msg: cantools.database.can.Message, rows: list[dict[str, float]], strict: bool = True
-              ) -> np.ndarray:
+def frames_of(
+    msg: cantools.database.can.Message, rows: list[dict[str, float]], strict: bool = True
+) -> np.ndarray:
     """cantools-encoded payloads, (len(rows), 8) uint8."""
     return np.array([list(msg.encode(r, strict=strict)) for r in rows], dtype=np.uint8).reshape(-1, 8)
 
@@ -33,8 +34,14 @@ def test_mazda_dbc_loads_with_a_warning_per_repaired_line(mazda) -> None:
     db, warnings = mazda
     renamed = {(w.line, w.message.split("'")[1]) for w in warnings if w.kind == "renamed_identifier"}
     assert renamed == {
-        (273, "2017_5"), (604, "2017_1"), (606, "2017_2"), (608, "2017_3"), (614, "2017_6"), (617, "2017_7"),
-        (620, "2017_8"), (572, "5_SEC_DISABLE_TIMER"),
+        (273, "2017_5"),
+        (604, "2017_1"),
+        (606, "2017_2"),
+        (608, "2017_3"),
+        (614, "2017_6"),
+        (617, "2017_7"),
+        (620, "2017_8"),
+        (572, "5_SEC_DISABLE_TIMER"),
     }
     assert all("starts with a digit" in w.message for w in warnings if w.kind == "renamed_identifier")
     terminators = [w for w in warnings if w.kind == "added_terminator"]
@@ -130,7 +137,11 @@ def test_sim_dbc_parses_strictly_as_is() -> None:
     assert warnings == []
     names = {m.name: m.frame_id for m in db.messages}
     assert names == {
-        "BRAKE": 0x078, "STEER": 0x082, "ENGINE_DATA": 0x202, "WHEEL_SPEEDS": 0x215, "GEAR": 0x228,
+        "BRAKE": 0x078,
+        "STEER": 0x082,
+        "ENGINE_DATA": 0x202,
+        "WHEEL_SPEEDS": 0x215,
+        "GEAR": 0x228,
     }
     assert {m.name for m in db2.messages} == set(names)
     orders = {s.byte_order for m in db.messages for s in m.signals}
@@ -188,13 +199,25 @@ def test_selected_messages_give_a_stable_schema() -> None:
     gear = db.get_message_by_name("GEAR")
     data = frames_of(gear, [{"GEAR": 4, "COUNTER": 1}, {"GEAR": 1, "COUNTER": 2}])
     out = dec.decode(np.array([0x228, 0x228], np.uint32), data, np.array([8, 8], np.uint8))
-    assert set(out) == {"WHEEL_SPEEDS.FL", "WHEEL_SPEEDS.FR", "WHEEL_SPEEDS.RL", "WHEEL_SPEEDS.RR",
-                        "GEAR.GEAR", "GEAR.COUNTER"}
+    assert set(out) == {
+        "WHEEL_SPEEDS.FL",
+        "WHEEL_SPEEDS.FR",
+        "WHEEL_SPEEDS.RL",
+        "WHEEL_SPEEDS.RR",
+        "GEAR.GEAR",
+        "GEAR.COUNTER",
+    }
     assert list(out["GEAR.GEAR"]) == [4.0, 1.0]  # decode_choices=False: numbers, not "D"/"P"
     assert np.all(np.isnan(out["WHEEL_SPEEDS.FL"]))
     out = dec.decode(np.array([0x082], np.uint32), np.zeros((1, 8), np.uint8), np.array([8], np.uint8))
-    assert set(out) == {"WHEEL_SPEEDS.FL", "WHEEL_SPEEDS.FR", "WHEEL_SPEEDS.RL", "WHEEL_SPEEDS.RR",
-                        "GEAR.GEAR", "GEAR.COUNTER"}
+    assert set(out) == {
+        "WHEEL_SPEEDS.FL",
+        "WHEEL_SPEEDS.FR",
+        "WHEEL_SPEEDS.RL",
+        "WHEEL_SPEEDS.RR",
+        "GEAR.GEAR",
+        "GEAR.COUNTER",
+    }
     assert dec.stats.not_selected_frames == 1
     with pytest.raises(ValueError, match="NOPE"):
         CanSignalDecoder(db, messages=["NOPE"])

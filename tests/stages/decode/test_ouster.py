@@ -246,21 +246,40 @@ def test_ndarray_and_bytes_payloads_decode_alike(os2) -> None:
 
 
 # ---------------------------------------------------------------------- pcap
-def write_pcap(path: Path, datagrams: list[tuple[int, int, bytes]], mtu: int = 1500, vlan: bool = False,
-               reverse_fragments: bool = False) -> None:
+def write_pcap(
+    path: Path,
+    datagrams: list[tuple[int, int, bytes]],
+    mtu: int = 1500,
+    vlan: bool = False,
+    reverse_fragments: bool = False,
+) -> None:
     """A nanosecond big-endian pcap with each UDP datagram fragmented to `mtu`-byte IPv4 packets."""
     out = [struct.pack(">IHHiIII", 0xA1B23C4D, 2, 4, 0, 0, 65535, 1)]
     for ident, (t_ns, port, payload) in enumerate(datagrams):
         udp = struct.pack(">HHHH", 7502, port, 8 + len(payload), 0) + payload
         step = (mtu - 20) // 8 * 8
-        frags = [(off, udp[off:off + step]) for off in range(0, len(udp), step)]
+        frags = [(off, udp[off : off + step]) for off in range(0, len(udp), step)]
         if reverse_fragments:
             frags = frags[::-1]
         for off, chunk in frags:
             more = off + len(chunk) < len(udp)
             flags_offset = (0x2000 if more else 0) | off // 8
-            ip = struct.pack(">BBHHHBBH4s4s", 0x45, 0, 20 + len(chunk), ident, flags_offset,
-                             64, 17, 0, bytes([10, 5, 5, 1]), bytes([10, 5, 5, 2])) + chunk
+            ip = (
+                struct.pack(
+                    ">BBHHHBBH4s4s",
+                    0x45,
+                    0,
+                    20 + len(chunk),
+                    ident,
+                    flags_offset,
+                    64,
+                    17,
+                    0,
+                    bytes([10, 5, 5, 1]),
+                    bytes([10, 5, 5, 2]),
+                )
+                + chunk
+            )
             eth = b"\xff" * 6 + b"\x02" * 6 + (b"\x81\x00\x00\x05" if vlan else b"") + b"\x08\x00" + ip
             out.append(struct.pack(">IIII", t_ns // 10**9, t_ns % 10**9, len(eth), len(eth)) + eth)
     path.write_bytes(b"".join(out))

@@ -1,0 +1,190 @@
+"""EVT3 decode throughput: our numba `Evt3Decoder` vs the `evt3` PyPI (Rust) decoder on the same bytes.
+
+Data sets:
+- synthetic: ~5 M CD events at 1280x720 written by our encoder at ~4.8 Mev/s (runs along rows, so
+  VECT_12/VECT_8 words occur; TIME_HIGH every 16 us), 2000 triggers, starting at 16.4 s so it crosses the
+  2^24 us roll-over; ROS packets cut every 1 ms of sensor time.
+- fixture: the real IMX636 ROS 2 bag in ../shared/fixtures/evt3_ros2_db3_hd_trigger (105 EventPackets,
+  82,469 events, many TIME_HIGH/OTHERS words), if present.
+
+Each decoder runs in its own subprocess (so `ru_maxrss` is its own peak), is warmed up first (numba compile
+or cache load excluded) and is timed best-of-N on (a) the whole stream in one call and (b) its packets fed in
+order to one stateful decoder. "+decode MiB" is the peak RSS growth during the timed runs.
+
+Usage: python bench/bench_evt3.py [--events 5000000] [--repeat 5]   (about 20 s on 2 cores)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from stages.simulate.evt3_encoder import encode_evt3, split_packets, word_times_us  # noqa: E402
+
+WIDTH, HEIGHT = 1280, 720
+RATE_EV_PER_S = 4.8e6
+T0_US = 16_400_000
+PACKET_SLICE_US = 1_000
+FIXTURE = REPO_ROOT.parent / "shared" / "fixtures" / "evt3_ros2_db3_hd_trigger"
+EVENT_PACKET_MSG = REPO_ROOT / "schemas" / "msg" / "event_camera_msgs" / "msg" / "EventPacket.msg"
+
+
+def synthetic_events(n_events: int, seed: int = 0) -> tuple[np.ndarray, ...]:
+    """~n_events time-sorted CD events in row runs (t_us, x, y, p) plus 2000 triggers (t_us, edge, id)."""
+    rng = np.random.default_rng(seed)
+    n_bursts = int(n_events / 2.86)  # mean run length of the geometric(0.35) runs below
+    t1_us = T0_US + int(n_events / RATE_EV_PER_S * 1e6)
+    t_b = np.sort(rng.integers(T0_US, t1_us, n_bursts))
+    length = rng.geometric(0.35, n_bursts)
+    burst = np.repeat(np.arange(n_bursts), length)
+    cum = np.cumsum(rng.integers(1, 4, burst.size))
+    first = np.repeat(np.cumsum(length) - length, length)
+    x = rng.integers(0, WIDTH - 40, n_bursts)[burst] + cum - cum[first]
+    keep = x < WIDTH
+    t = t_b[burst][keep]
+    y = rng.integers(0, HEIGHT, n_bursts)[burst][keep].astype(np.uint16)
+    p = rng.integers(0, 2, n_bursts)[burst][keep].astype(np.uint8)
+    tt = np.sort(rng.integers(T0_US, t1_us, 2000))
+    return t, x[keep].astype(np.uint16), y, p, tt, rng.integers(0, 2, 2000), rng.integers(0, 16, 2000)
+
+
+def _prepare_synthetic(path: str, n_events: int) -> dict:
+    t, x, y, p, tt, te, ti = synthetic_events(n_events)
+    t0 = time.perf_counter()
+    words = encode_evt3(t, x, y, p, tt, te, ti)
+    enc_s = time.perf_counter() - t0
+    words.tofile(path)
+    sizes = [pk.size for pk in split_packets(words, word_times_us(words), PACKET_SLICE_US)]
+    np.save(path + ".cuts.npy", np.concatenate([[0], np.cumsum(sizes)]))
+    return dict(n_cd=int(t.size), nbytes=words.nbytes, enc_s=enc_s)
+
+
+def _prepare_fixture(path: str) -> dict:
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(EVENT_PACKET_MSG.read_text(), "event_camera_msgs/msg/EventPacket"))
+    packets = []
+    with AnyReader([FIXTURE], default_typestore=store) as reader:
+        for conn, _, raw in reader.messages():
+            msg: Any = reader.deserialize(raw, conn.msgtype)
+            packets.append(bytes(msg.events))
+    Path(path).write_bytes(b"".join(packets))
+    np.save(path + ".cuts.npy", np.concatenate([[0], np.cumsum([len(pk) // 2 for pk in packets])]))
+    return dict(n_cd=82_469, nbytes=sum(len(pk) for pk in packets))
+
+
+def _decode_ours(packets: list[bytes]) -> int:
+    from stages.decode.evt3_decoder import Evt3Decoder
+
+    dec = Evt3Decoder(WIDTH, HEIGHT)
+    chunks = [dec.feed(pk) for pk in packets]
+    chunks.append(dec.flush())
+    return sum(int(c.x.sum(dtype=np.int64)) for c in chunks)
+
+
+def _decode_evt3(packets: list[bytes]) -> int:
+    import evt3
+
+    if len(packets) == 1:
+        return int(evt3.decode_bytes(packets[0], WIDTH, HEIGHT).x.sum(dtype=np.int64))
+    dec = evt3.Decoder(WIDTH, HEIGHT)
+    chunks = [dec.feed(pk) for pk in packets]
+    return sum(int(c.x.sum(dtype=np.int64)) for c in chunks)
+
+
+def _decode_worker(decoder: str, mode: str, path: str, repeat: int) -> dict:
+    raw = Path(path).read_bytes()
+    if mode == "buffer":
+        packets = [raw]
+    else:
+        cuts = np.load(path + ".cuts.npy") * 2
+        packets = [raw[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+    run = _decode_ours if decoder == "ours" else _decode_evt3
+    run([raw[:20_000]])  # warm-up: numba compile or cache load, first-call costs
+    base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    best = float("inf")
+    check = 0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        check = run(packets)
+        best = min(best, time.perf_counter() - t0)
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return dict(best_s=best, check=check, n_packets=len(packets), base_kb=base_kb, peak_kb=peak_kb)
+
+
+def _run_json(args: list[str]) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    cmd = [sys.executable, __file__, *args]
+    return json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout)
+
+
+def _table(name: str, meta: dict, path: str, repeat: int) -> None:
+    n_cd, mb = meta["n_cd"], meta["nbytes"] / 1e6
+    rows = []
+    for mode in ("buffer", "packets"):
+        for decoder in ("ours", "evt3"):
+            res = _run_json(["--repeat", str(repeat), "--decode", decoder, mode, path])
+            rows.append((decoder, mode, res))
+    print(f"\n{name}: {n_cd:,} CD events, {mb:.2f} MB ({meta['nbytes'] / n_cd:.2f} B/event)")
+    head = ("decoder", "input", "Mev/s", "MB/s", "vs evt3", "peak RSS MiB", "+decode MiB")
+    print(f"{head[0]:<8} {head[1]:<20} {head[2]:>7} {head[3]:>7} {head[4]:>8} {head[5]:>13} {head[6]:>12}")
+    evt3_s = {m: r["best_s"] for d, m, r in rows if d == "evt3"}
+    for decoder, mode, r in rows:
+        label = "1 buffer" if mode == "buffer" else f"{r['n_packets']} packets"
+        print(
+            f"{decoder:<8} {label:<20} {n_cd / r['best_s'] / 1e6:7.1f} {mb / r['best_s']:7.1f} "
+            f"{evt3_s[mode] / r['best_s']:8.2f} {r['peak_kb'] / 1024:13.0f} "
+            f"{(r['peak_kb'] - r['base_kb']) / 1024:12.0f}"
+        )
+    if len({r["check"] for _, _, r in rows}) != 1:
+        sums = ", ".join(f"{d}/{m}={r['check']}" for d, m, r in rows)
+        raise SystemExit(f"decoders disagree on sum(x): {sums}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--events", type=int, default=5_000_000)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--prepare", nargs=2, metavar=("DATASET", "FILE"), help=argparse.SUPPRESS)
+    ap.add_argument("--decode", nargs=3, metavar=("DECODER", "MODE", "FILE"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.prepare:
+        dataset, path = args.prepare
+        meta = _prepare_synthetic(path, args.events) if dataset == "synthetic" else _prepare_fixture(path)
+        print(json.dumps(meta))
+        return
+    if args.decode:
+        decoder, mode, path = args.decode
+        print(json.dumps(_decode_worker(decoder, mode, path, args.repeat)))
+        return
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = str(Path(tmp) / "synthetic.evt3")
+        meta = _run_json(["--events", str(args.events), "--prepare", "synthetic", path])
+        print(f"encode_evt3: {meta['n_cd']:,} events in {meta['enc_s']:.2f} s "
+              f"({meta['n_cd'] / meta['enc_s'] / 1e6:.1f} Mev/s)")  # fmt: skip
+        _table(f"synthetic 1280x720, packets of {PACKET_SLICE_US} us", meta, path, args.repeat)
+        if FIXTURE.is_dir():
+            path = str(Path(tmp) / "fixture.evt3")
+            meta = _run_json(["--prepare", "fixture", path])
+            _table("real fixture evt3_ros2_db3_hd_trigger, bag packets", meta, path, 4 * args.repeat)
+    print("\nall runs of a data set agree on sum(x)")
+
+
+if __name__ == "__main__":
+    main()

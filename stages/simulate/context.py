@@ -1,0 +1,62 @@
+"""Shared state of one simulation run: preset, time span, trajectory, Teensy edges, clocks, recorder, truth."""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.shards import ShardWriter
+from stages.simulate.clocks import DeviceClock, host_record_latency_ns
+from stages.simulate.faults import FaultPlan
+from stages.simulate.presets import Preset
+from stages.simulate.recorder import Recorder
+from stages.simulate.teensy import LineEdges
+from stages.simulate.trajectory import Trajectory
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass
+class SimContext:
+    """Everything the sensor publishers share. Times are main-clock int64 ns unless named `_dev_`."""
+
+    preset: Preset
+    seed: int
+    t_start_ns: int
+    t_end_ns: int
+    trajectory: Trajectory
+    edges: dict[str, LineEdges]
+    clocks: dict[str, DeviceClock]
+    recorder: Recorder
+    truth: ShardWriter
+    faults: FaultPlan
+    _rngs: dict[str, np.random.Generator] = field(default_factory=dict)
+    _last_record: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def host(self) -> DeviceClock:
+        """The host (OS) clock, Unix-epoch ns."""
+        return self.clocks["host"]
+
+    def rng(self, name: str) -> np.random.Generator:
+        """A generator private to `name`, seeded from (seed, name): streams do not perturb each other."""
+        if name not in self._rngs:
+            self._rngs[name] = np.random.default_rng([self.seed, zlib.crc32(name.encode())])
+        return self._rngs[name]
+
+    def record_ns(self, t_ns: np.ndarray, name: str) -> np.ndarray:
+        """Bag record times (host clock, int64 ns) of data of driver `name` available at main times `t_ns`
+        (increasing), with the host's heavy-tailed latency.
+
+        A driver delivers in order (one socket/serial queue): a stall delays every later message of that
+        driver too, so record times never go backwards within `name` (running maximum, across calls).
+        """
+        t = np.asarray(t_ns, dtype=np.int64)
+        record = self.host.to_device(t) + host_record_latency_ns(t.size, self.rng(f"latency/{name}"))
+        if record.size:
+            record = np.maximum.accumulate(np.maximum(record, self._last_record.get(name, record[0])))
+            self._last_record[name] = int(record[-1])
+        return record
+

@@ -1,0 +1,125 @@
+"""`octo simulate`: write a rig recording (ROS 2 MCAP bag), its rig bundle and its truth into one directory.
+
+Output (one atomic shard directory, `_manifest.json` last):
+- `bag/`   rosbag2 directory (metadata.yaml + zstd-chunked .mcap) with the rig's topics and message types;
+- `rig/`   the rig bundle the pipeline reads (`rig.yaml`, Ouster metadata JSON, DBC, camera calibration);
+- `truth/` trajectory, clock maps, pulses, per-sensor truth tables and arrays; `truth/README.md` describes them.
+
+The recording is generated in windows of `preset.chunk_s` main-clock seconds, so memory is bounded whatever the
+duration; messages are written in record-time order (`Recorder`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.bags import BagWriter
+from pipeline.shards import ShardWriter
+from schemas.messages import rig_typestore
+from stages.simulate import truth as truth_files
+from stages.simulate.clocks import DEFAULT_CLOCKS, ClockParams, DeviceClock
+from stages.simulate.context import SimContext
+from stages.simulate.faults import FaultPlan
+from stages.simulate.messages import MessageFactory
+from stages.simulate.presets import Preset
+from stages.simulate.recorder import Recorder
+from stages.simulate.rig_bundle import write_rig_bundle
+from stages.simulate.scene import Scene
+from stages.simulate.sensors.event_camera import EventCameraPublisher
+from stages.simulate.sensors.flir import FlirPublisher
+from stages.simulate.sensors.gnss_can import CanPublisher, GnssPublisher
+from stages.simulate.sensors.ouster import OusterPublisher
+from stages.simulate.sensors.vectornav import VectorNavPublisher
+from stages.simulate.teensy import teensy_edges
+from stages.simulate.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
+NS_PER_S = 1_000_000_000
+EVENT_SENSOR_TIME_AT_START_NS = 10_000_000_000  # the event cameras started streaming ~10 s before recording
+FLUSH_LAG_NS = 500_000_000  # > the largest host latency: messages older than this are final
+
+
+def _clocks(preset: Preset, seed: int, t_start_ns: int, t_end_ns: int) -> dict[str, DeviceClock]:
+    names = ["imu", "lidar", "host"] + [c.name for c in preset.rgb_cameras] + [c.name for c in preset.event_cameras]
+    clocks = {}
+    for i, name in enumerate(names):
+        params = DEFAULT_CLOCKS[name]
+        rng = np.random.default_rng([seed, 1000 + i])
+        skew = float(np.clip(params.skew_ppm + rng.normal(0.0, 5.0), -95.0, 95.0))  # seed-dependent clocks
+        offset = params.offset_ns + int(rng.integers(0, NS_PER_S))
+        if name.startswith("event_camera"):
+            offset = EVENT_SENSOR_TIME_AT_START_NS + int(rng.integers(0, NS_PER_S)) - t_start_ns
+        clocks[name] = DeviceClock(ClockParams(offset, skew, params.drift_ppm_per_sqrt_s, params.jitter_ns),
+                                   seed=seed * 7919 + i, t_start_ns=t_start_ns - 2 * NS_PER_S,
+                                   t_end_ns=t_end_ns + 2 * NS_PER_S)
+    return clocks
+
+
+def _truncate_last_chunk(mcap_path: Path) -> dict[str, int]:
+    """Cut the MCAP file in the middle of its last chunk (the `truncated_final_chunk` fault)."""
+    from mcap.reader import make_reader
+
+    with mcap_path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes
+    last = summary.chunk_indexes[-1]
+    cut = last.chunk_start_offset + last.chunk_length // 2
+    os.truncate(mcap_path, cut)
+    return {"cut_at_byte": cut, "chunk_start_offset": last.chunk_start_offset,
+            "lost_from_log_time_ns": last.message_start_time}
+
+
+def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path) -> dict[str, int]:
+    """Run the simulator; returns the per-topic message counts written to the bag."""
+    t_start_ns = int(round(preset.start_main_s * NS_PER_S))
+    t_end_ns = t_start_ns + int(round(preset.duration_s * NS_PER_S))
+    plan = FaultPlan(faults, t_start_ns, t_end_ns, np.random.default_rng([seed, 99]))
+    edges = teensy_edges(t_start_ns, t_end_ns, missed_seconds=plan.missed_seconds(),
+                         spurious_edges_ns=plan.spurious_rises_ns())
+    trajectory = Trajectory(seed, preset.duration_s, t0_ns=t_start_ns)
+    clocks = _clocks(preset, seed, t_start_ns, t_end_ns)
+    store = rig_typestore()
+    params = {"preset": asdict(preset), "seed": seed, "faults": list(faults)}
+    with ShardWriter(out_dir, "simulate", params) as shards:
+        with BagWriter(shards.path / "bag", store) as bag:
+            recorder = Recorder(bag)
+            ctx = SimContext(preset, seed, t_start_ns, t_end_ns, trajectory, edges, clocks, recorder, shards, plan)
+            msgs = MessageFactory(store)
+            scene = Scene.build(ctx) if preset.render else None
+            publishers: list = [VectorNavPublisher(ctx, msgs)]
+            flirs = [FlirPublisher(ctx, msgs, spec, scene)
+                     for spec in preset.rgb_cameras]
+            publishers += flirs
+            publishers += [EventCameraPublisher(ctx, msgs, spec, scene,
+                                                corrupt=("evt3_time_high_corruption" in plan and i == 0))
+                           for i, spec in enumerate(preset.event_cameras)]
+            ouster = OusterPublisher(ctx, msgs, scene)
+            publishers += [ouster, GnssPublisher(ctx, msgs), CanPublisher(ctx, msgs)]
+            chunk_ns = int(round(preset.chunk_s * NS_PER_S))
+            for t0 in range(t_start_ns, t_end_ns, chunk_ns):
+                t1 = min(t0 + chunk_ns, t_end_ns)
+                for pub in publishers:
+                    pub.publish(t0, t1)
+                recorder.flush(int(ctx.host.to_device(np.array([t1 - FLUSH_LAG_NS]))[0]))
+                log.info("simulated %.1f / %.1f s", (t1 - t_start_ns) * 1e-9, preset.duration_s)
+            for flir in flirs:
+                flir.finish()
+            recorder.flush()
+            counts = dict(sorted(recorder.counts.items()))
+        if "truncated_final_chunk" in plan:
+            plan.note("truncated_final_chunk", **_truncate_last_chunk(bag.mcap_path))
+        write_rig_bundle(shards, ctx, ouster.metadata_json, scene)
+        truth_files.write_truth(shards, ctx, scene)
+        (shards.path / "truth" / "faults.json").write_text(json.dumps(plan.applied, indent=2, sort_keys=True))
+        shards.add_file("truth", "faults.json")
+        for topic, n in counts.items():
+            shards.count("bag", topic, n)
+        shards.set_info("bag", preset=preset.name, seed=seed, faults=list(faults), t_start_ns=t_start_ns,
+                        t_end_ns=t_end_ns)
+    return counts
