@@ -173,7 +173,8 @@ def test_flir_line_status_marks_the_frames_exposed_during_coded_pulses(mini_run:
     frames = _truth(mini_run, "cam0/frames")
     pulses = _truth(mini_run, "pulses")
     with BagReader(mini_run / "bag") as bag:
-        meta = sorted((m.data.camera_time, m.data.line_status) for m in bag.messages(["/cam_sync/cam0/meta"], raw=False))
+        msgs = [m.data for m in bag.messages(["/cam_sync/cam0/meta"], raw=False)]
+    meta = sorted((m.camera_time, m.line_status) for m in msgs)
     assert [c for c, _ in meta] == sorted(frames["camera_time_ns"])
     by_camera_time = dict(zip(frames["camera_time_ns"], frames["t_trigger_ns"], strict=True))
     high_trig = sorted(by_camera_time[c] for c, status in meta if status & 4)
