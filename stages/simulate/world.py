@@ -401,16 +401,7 @@ class World:
     def _sphere_candidates(self, origins: np.ndarray, dirs: np.ndarray, centers: np.ndarray,
                            t_hit: np.ndarray, k: int) -> np.ndarray:
         """Rays whose line passes within vehicle k's bounding sphere before the static hit."""
-        r = self._vehicle_radius[k]
-        if len(centers) == 1 and len(origins) == 1:
-            w = centers[0] - origins[0]
-            tca = dot_rows(dirs, w)
-            d2 = float(w @ w) - tca**2
-        else:
-            w = centers - origins
-            tca = np.einsum("ij,ij->i", w, dirs)
-            d2 = np.einsum("ij,ij->i", w, w) - tca**2
-        return (d2 <= r * r) & (tca + r > 0.0) & (tca - r < t_hit)
+        return _sphere_mask(origins, dirs, np.ascontiguousarray(centers), t_hit, self._vehicle_radius[k])
 
 
 def _bbox_center(mesh: MeshArrays) -> np.ndarray:
@@ -541,6 +532,26 @@ def _pack_rays(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.nd
             rays[i, k] = origins[j, k]
             rays[i, 3 + k] = unit[i, k]
     return unit, rays
+
+
+@njit(cache=True)
+def _sphere_mask(origins: np.ndarray, dirs: np.ndarray, centers: np.ndarray, t_hit: np.ndarray,
+                 radius: float) -> np.ndarray:
+    """(N,) bool: unit rays (origins, centers: 1 or N rows) passing within `radius` of the centre, in front of
+    the origin and not behind the static hit t_hit."""
+    n = dirs.shape[0]
+    out = np.empty(n, np.bool_)
+    r2 = radius * radius
+    for i in range(n):
+        j = 0 if origins.shape[0] == 1 else i
+        c = 0 if centers.shape[0] == 1 else i
+        wx = centers[c, 0] - origins[j, 0]
+        wy = centers[c, 1] - origins[j, 1]
+        wz = centers[c, 2] - origins[j, 2]
+        tca = wx * dirs[i, 0] + wy * dirs[i, 1] + wz * dirs[i, 2]
+        d2 = wx * wx + wy * wy + wz * wz - tca * tca
+        out[i] = d2 <= r2 and tca + radius > 0.0 and tca - radius < t_hit[i]
+    return out
 
 
 @njit(cache=True)

@@ -1,6 +1,7 @@
 """GNSS (`/ublox_gps_node/fix`, 5 Hz) and vehicle CAN (`/from_can_bus`) publishers; both have no hardware sync.
 
-GNSS fixes are taken at whole 200 ms of main time plus a fixed 37 ms receiver phase; the driver stamps the
+GNSS fixes of the roof antenna (`rig_geometry.BODY_P_GNSS_ANTENNA_M`) are taken at whole 200 ms of main time plus
+a fixed 37 ms receiver phase; the driver stamps the
 header on arrival (host clock + latency) and the recorder adds a little more. CAN frames are periodic per message
 (rates in `CAN_RATES_HZ`), encoded with cantools from the rig's DBC; socketcan stamps the header with the host
 receive time, which is also the record time. Vehicle signals come from the true trajectory through a kinematic
@@ -19,6 +20,7 @@ import pyarrow as pa
 from stages.simulate.context import SimContext
 from stages.simulate.gnss import STATUS_GBAS_FIX, simulate_fixes
 from stages.simulate.messages import MessageFactory
+from stages.simulate.rig_geometry import BODY_P_GNSS_ANTENNA_M
 
 GPS_TOPIC = "/ublox_gps_node/fix"
 CAN_TOPIC = "/from_can_bus"
@@ -48,7 +50,9 @@ class GnssPublisher:
         t_ns = t_ns[(t_ns >= t0_ns) & (t_ns < t1_ns)].astype(np.int64)
         if t_ns.size == 0:
             return
-        fixes = simulate_fixes(self.ctx.trajectory.position_world_m(t_ns), t_ns, self.ctx.rng("gps/noise"))
+        world_T_body = self.ctx.trajectory.world_T_body(t_ns)
+        antenna_world_m = world_T_body[:, :3, :3] @ BODY_P_GNSS_ANTENNA_M + world_T_body[:, :3, 3]
+        fixes = simulate_fixes(antenna_world_m, t_ns, self.ctx.rng("gps/noise"))
         stamp_ns = self.ctx.record_ns(t_ns, "gps")
         keep = self.ctx.faults.keep_mask(GPS_TOPIC, t_ns.size)
         for i in np.flatnonzero(keep):
