@@ -1,6 +1,7 @@
 """RTK GNSS model (u-blox ZED-F9P): NavSatFix positions of the antenna from the true trajectory.
 
-Positions are the antenna's (the caller applies the lever arm). World (x east, y north, z up) is a local tangent plane at `ORIGIN_LLA`; the
+Positions are the antenna's (the caller applies the lever arm). World (x east, y north, z up) is a local
+tangent plane at `ORIGIN_LLA`; the
 small-area conversion uses the WGS-84 meridian and prime-vertical radii at the origin (error < 1 mm over a few
 km, far below the simulated noise). Noise: RTK-fixed, 2 cm horizontal and 4 cm vertical standard deviation;
 the covariance reported is that noise (DIAGONAL_KNOWN).
