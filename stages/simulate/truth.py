@@ -44,7 +44,7 @@ z up; camera optical frames are x right, y down, z forward. Parquet directories 
 | `<event_cam>/trigger/` | the true external-trigger events: `t_ns`, `t_us`, `edge` (as encoded: 0 = line rising, the input is inverted), `id`, main `second`, code `k` |
 | `lidar/scans/` | per scan (`scan_NNNNNN.npz`): `range_m` (H,W) float64 true range (staggered, as the sensor reports), `column_t_ns`, `column_t_dev_ns`, `frame_id`, `dynamic_mask` |
 | `lidar/index/` | per scan: `frame_id`, first/last column `t_ns`, number of packets, packets recorded |
-| `gps/` | per fix: `t_ns`, `recorded`, true ENU position (m), the reported latitude/longitude/altitude |
+| `gps/` | per fix: `t_ns`, `recorded`, true ENU position of the roof antenna (m), the reported latitude/longitude/altitude |
 | `can/` | per CAN frame: `t_ns`, `frame_id`, every signal as `MESSAGE.SIGNAL` in DBC units (NaN for other messages) |
 | `faults.json` | what each injected fault did (seconds, message times, spans, byte offsets) |
 """
