@@ -54,9 +54,9 @@ def write_truth(shards: ShardWriter, ctx: SimContext, scene: object | None) -> N
     """Write the run-wide truth (trajectory, clock maps, pulses, README)."""
     traj = ctx.trajectory
     table = shards.table("truth/trajectory", TRAJECTORY)
-    step = 1_000_000
-    for t0 in range(ctx.t_start_ns, ctx.t_end_ns + 1, 60 * 1_000_000_000):
-        t_ns = np.arange(t0, min(t0 + 60 * 1_000_000_000, ctx.t_end_ns + 1), step, dtype=np.int64)
+    step, chunk = 1_000_000, 2_000_000_000  # 1 kHz, in 2 s chunks (trajectory cost is samples x ramps)
+    for t0 in range(ctx.t_start_ns, ctx.t_end_ns + 1, chunk):
+        t_ns = np.arange(t0, min(t0 + chunk, ctx.t_end_ns + 1), step, dtype=np.int64)
         pose = traj.world_T_body(t_ns)
         cols: dict[str, np.ndarray] = {"t_ns": t_ns}
         for r in range(3):
