@@ -16,6 +16,7 @@ from stages.simulate.teensy import LineEdges
 from stages.simulate.trajectory import Trajectory
 
 NS_PER_S = 1_000_000_000
+DELIVERY_GAP_NS = 20_000  # messages queued behind a stall reach the recorder this far apart
 
 
 @dataclass
@@ -51,12 +52,17 @@ class SimContext:
         (increasing), with the host's heavy-tailed latency.
 
         A driver delivers in order (one socket/serial queue): a stall delays every later message of that
-        driver too, so record times never go backwards within `name` (running maximum, across calls).
+        driver too, and messages queued behind it arrive `DELIVERY_GAP_NS` apart, so record times strictly
+        increase within `name` (across calls too).
         """
         t = np.asarray(t_ns, dtype=np.int64)
         record = self.host.to_device(t) + host_record_latency_ns(t.size, self.rng(f"latency/{name}"))
         if record.size:
-            record = np.maximum.accumulate(np.maximum(record, self._last_record.get(name, record[0])))
+            last = self._last_record.get(name)
+            if last is not None:
+                record[0] = max(record[0], last + DELIVERY_GAP_NS)
+            ramp = np.arange(record.size, dtype=np.int64) * DELIVERY_GAP_NS
+            record = np.maximum.accumulate(record - ramp) + ramp
             self._last_record[name] = int(record[-1])
         return record
 

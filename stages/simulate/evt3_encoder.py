@@ -85,13 +85,16 @@ def encode_evt3(
     trig_edge: np.ndarray,
     trig_id: np.ndarray,
     time_high_period_us: int = 16,
+    t_from_us: int | None = None,
 ) -> np.ndarray:
     """Encode CD events (N,) and triggers (M,) into EVT3 words, uint16 (K,), in time order.
 
     t_us / trig_t_us: int64 sensor time in us, non-decreasing, >= 0 (any length of recording; the 24-bit
     roll-over is written as the sensor does). x, y: pixel address <= 2047. p: 1 = ON, 0 = OFF.
     trig_edge: 0/1 value as encoded; trig_id: channel 0..15. time_high_period_us: TIME_HIGH re-send period,
-    a power of two <= 4096.
+    a power of two <= 4096. t_from_us: when this call continues a stream whose previous words ended at sensor
+    time `t_from_us`, the TIME_HIGH grid is written from there (as a streaming sensor does in a quiet period),
+    so a decoder never sees TIME_HIGH jump across calls.
 
     The input order is preserved exactly on decoding: consecutive events with equal (t, y, p) and strictly
     increasing x, each step <= 11 px, are written as VECT_BASE_X + VECT_12 words (the last one VECT_8 when it
@@ -166,6 +169,10 @@ def encode_evt3(
     slot = unit_t // time_high_period_us
     n_th = np.ones(n_unit, dtype=np.int64)  # TIME_HIGH words: every grid slot since the previous unit's
     n_th[1:] = np.diff(slot)
+    if t_from_us is not None:
+        if t_from_us > unit_t[0]:
+            raise ValueError(f"encode_evt3: t_from_us={t_from_us} is after the first input time {unit_t[0]}")
+        n_th[0] = slot[0] - t_from_us // time_high_period_us
     n_tl = np.ones(n_unit, dtype=np.int64)
     n_tl[1:] = (n_th[1:] > 0) | (unit_t[1:] != unit_t[:-1])
     count = n_th + n_tl

@@ -17,7 +17,13 @@ import pyarrow as pa
 
 from stages.simulate.context import SimContext
 from stages.simulate.events import EventSimulator, log_intensity
-from stages.simulate.evt3_encoder import corrupt_time_high, encode_evt3, split_packets, word_times_us
+from stages.simulate.evt3_encoder import (
+    CODE_TIME_HIGH,
+    corrupt_time_high,
+    encode_evt3,
+    split_packets,
+    word_times_us,
+)
 from stages.simulate.messages import MessageFactory
 from stages.simulate.presets import CameraSpec
 from stages.simulate.scene import Scene
@@ -51,6 +57,7 @@ class EventCameraPublisher:
         self.next_render_ns = ctx.t_start_ns
         self.triggers_from_ns = ctx.t_start_ns
         self.seq = 0
+        self.last_t_us: int | None = None  # sensor time of the last word written (the stream continues there)
         # A streaming sensor repeats TIME_HIGH every few µs; a trigger-only stream (sync preset, no CD events)
         # sends one per 4.096 ms tick, which keeps 20-minute sync recordings small.
         self.time_high_period_us = 16 if render is not None else 4096
@@ -104,13 +111,11 @@ class EventCameraPublisher:
             cd = {"t_ns": np.empty(0, np.int64), "t_us": np.empty(0, np.int64), "x": np.empty(0, np.uint16),
                   "y": np.empty(0, np.uint16), "p": np.empty(0, np.uint8), "is_noise": np.empty(0, bool)}
         words = encode_evt3(cd["t_us"], cd["x"], cd["y"], cd["p"], trig["t_us"], trig["edge"], trig["id"],
-                            time_high_period_us=self.time_high_period_us)
+                            time_high_period_us=self.time_high_period_us, t_from_us=self.last_t_us)
         if words.size == 0:
             return
-        word_t_us = word_times_us(words)  # counts rollovers from this window's first TIME_HIGH: add the epoch
-        t_first = min(int(cd["t_us"][0]) if cd["t_us"].size else 1 << 62, int(trig["t_us"][0]) if trig["t_us"].size
-                      else 1 << 62)
-        word_t_us = word_t_us + (t_first - int(word_t_us[0])) // TIME_ROLLOVER_US * TIME_ROLLOVER_US
+        word_t_us = self._word_times(words, cd["t_us"], trig["t_us"])
+        self.last_t_us = int(word_t_us[-1])
         words = self._maybe_corrupt(words, word_t_us)
         packets = split_packets(words, word_t_us, self.ctx.preset.event_packet_period_us)
         ends = np.cumsum([p.size for p in packets]) - 1
@@ -124,6 +129,21 @@ class EventCameraPublisher:
             self.seq += 1
         self.cd_truth.append(cd)
         self.trigger_truth.append(trig)
+
+    def _word_times(self, words: np.ndarray, cd_t_us: np.ndarray, trig_t_us: np.ndarray) -> np.ndarray:
+        """Absolute sensor time (int64 µs) in force at each word of this window's stream.
+
+        `word_times_us` counts rollovers from the first TIME_HIGH it sees, so the epoch is restored from a known
+        time: the previous window's last word (the stream continues from its TIME_HIGH state), or, for the first
+        window, the first input time (that window starts with a TIME_HIGH at most one slot before it).
+        """
+        if self.last_t_us is None:
+            t_first = int(min(cd_t_us[:1].tolist() + trig_t_us[:1].tolist()))
+            word_t_us = word_times_us(words)
+            return word_t_us + (t_first - int(word_t_us[0])) // TIME_ROLLOVER_US * TIME_ROLLOVER_US
+        state = np.array([(CODE_TIME_HIGH << 12) | ((self.last_t_us >> 12) & 0xFFF)], dtype=np.uint16)
+        word_t_us = word_times_us(np.concatenate([state, words]))
+        return word_t_us[1:] + (self.last_t_us - int(word_t_us[0])) // TIME_ROLLOVER_US * TIME_ROLLOVER_US
 
     def _maybe_corrupt(self, words: np.ndarray, word_t_us: np.ndarray) -> np.ndarray:
         if self.corrupt_span_ns is None:

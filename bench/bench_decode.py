@@ -1,0 +1,180 @@
+"""Decode-stage throughput and memory on simulated bags (2-core friendly).
+
+What it measures (each end-to-end run in its own subprocess, so its peak RSS is that run's alone):
+
+- `run_decode` on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta, VectorNav,
+  Ouster time status, GPS, CAN): wall time, bag MB/s, peak RSS -- the memory-bound check (RSS must not grow
+  with the recording's length);
+- `run_decode` on a `mini` bag (8 s: 320x240 events, 480x360 HEVC, Ouster 64x1024 packets): wall time, MB/s,
+  peak RSS;
+- on the mini bag's packets: raw bag read MB/s (no deserialisation), EVT3 decode Mev/s of our `Evt3Decoder`
+  beside the `evt3` PyPI decoder on the same packets (best of `--repeat`, warm), and LiDAR scans/s of
+  `OusterScanDecoder` alone and of the stream writer (NPZ + index).
+
+Usage: python bench/bench_decode.py [--mini DIR] [--repeat 3]
+`--mini` reuses a simulator output directory (`octo simulate --preset mini --duration 8 --seed 0 --out DIR`);
+without it one is generated first (about 1.5 min on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from pipeline.bags import BagReader  # noqa: E402
+
+
+def _bag_bytes(bag: Path) -> int:
+    return sum(p.stat().st_size for p in bag.iterdir() if p.is_file())
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak RSS (VmHWM; ru_maxrss would include the parent's RSS inherited at fork)."""
+    status = Path("/proc/self/status")
+    if status.is_file():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _worker_decode(bag: str, rig: str, out: str) -> None:
+    from stages.decode.stage import run_decode
+
+    t0 = time.perf_counter()
+    rc = run_decode(Path(bag), Path(out), Path(rig), None, strict=False)
+    wall = time.perf_counter() - t0
+    rss_mb = _peak_rss_mb()
+    print(json.dumps({"rc": rc, "wall_s": wall, "maxrss_mb": rss_mb}))
+
+
+def _decode_subprocess(sim_dir: Path, out: Path) -> dict:
+    cmd = [sys.executable, __file__, "--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out)]
+    result = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _simulate(preset: str, duration_s: float, out: Path) -> Path:
+    from stages.simulate.presets import get_preset
+    from stages.simulate.run import simulate
+
+    simulate(get_preset(preset, duration_s), 0, (), out)
+    return out
+
+
+def _best(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def _packets(bag: Path, topic: str, key: str) -> list[bytes]:
+    """Payloads of `topic` in sensor order (`key` field: seq) or record order (key '')."""
+    rows = []
+    with BagReader(bag) as reader:
+        for i, msg in enumerate(reader.messages([topic], raw=False)):
+            data = msg.data.events if key else msg.data.buf
+            rows.append((int(getattr(msg.data, key)) if key else i, np.asarray(data).tobytes()))
+    return [p for _, p in sorted(rows)]
+
+
+def _micro(sim_dir: Path, repeat: int) -> list[tuple[str, str]]:
+    import evt3
+
+    from stages.decode.evt3_decoder import Evt3Decoder
+    from stages.decode.ouster import OusterScanDecoder
+
+    bag = sim_dir / "bag"
+    rows = []
+    n_bytes = _bag_bytes(bag)
+
+    def read_raw() -> None:
+        with BagReader(bag) as reader:
+            for _ in reader.messages(raw=True):
+                pass
+
+    t = _best(read_raw, repeat)
+    rows.append(("bag read, raw (mini)", f"{n_bytes / t / 1e6:.0f} MB/s"))
+
+    events = _packets(bag, "/event_camera_0/events", "seq")
+    mb = sum(len(p) for p in events) / 1e6
+
+    def ours() -> int:
+        dec = Evt3Decoder(320, 240)
+        return sum(c.t_us.size for c in [*(dec.feed(p) for p in events), dec.flush()])
+
+    def pypi() -> int:
+        dec = evt3.Decoder(320, 240)
+        return sum(len(c.x) for c in (dec.feed(p) for p in events) if c is not None)
+
+    ours(), pypi()  # warm-up (numba cache load)
+    n_ours, n_pypi = ours(), pypi()
+    t_ours, t_pypi = _best(ours, repeat), _best(pypi, repeat)
+    rows.append((f"EVT3 decode, ours ({len(events)} packets, {mb:.1f} MB)",
+                 f"{n_ours / t_ours / 1e6:.1f} Mev/s ({mb / t_ours:.0f} MB/s)"))
+    rows.append(("EVT3 decode, evt3 PyPI (same packets)",
+                 f"{n_pypi / t_pypi / 1e6:.1f} Mev/s ({mb / t_pypi:.0f} MB/s)"))
+
+    lidar = _packets(bag, "/lidar_packets", "")
+    metadata = (sim_dir / "rig" / "ouster_metadata.json").read_text()
+
+    def scans() -> int:
+        dec = OusterScanDecoder(metadata)
+        return sum(len(dec.add_packet(p, i)) for i, p in enumerate(lidar)) + len(dec.finish())
+
+    n_scans = scans()
+    t = _best(scans, repeat)
+    rows.append((f"LiDAR decode, OusterScanDecoder ({n_scans} scans 64x1024)", f"{n_scans / t:.0f} scans/s"))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--mini", type=Path, default=None, help="existing simulator output of the mini preset")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--worker", nargs=3, metavar=("BAG", "RIG", "OUT"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        _worker_decode(*args.worker)
+        return
+    rows: list[tuple[str, str]] = []
+    with tempfile.TemporaryDirectory(prefix="bench_decode_") as tmp:
+        tmp_dir = Path(tmp)
+        mini = args.mini or _simulate("mini", 8.0, tmp_dir / "mini")
+        for duration in (30.0, 60.0):
+            sim = _simulate("sync", duration, tmp_dir / f"sync{int(duration)}")
+            r = _decode_subprocess(sim, tmp_dir / f"out_sync{int(duration)}")
+            mb = _bag_bytes(sim / "bag") / 1e6
+            rows.append((f"run_decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
+                         f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB"))
+        r = _decode_subprocess(mini, tmp_dir / "out_mini")
+        mb = _bag_bytes(mini / "bag") / 1e6
+        manifest = json.loads((tmp_dir / "out_mini" / "_manifest.json").read_text())
+        scans = manifest["streams"]["lidar"]["counts"]["scans"]
+        n_cd = manifest["streams"]["event_camera_0"]["counts"]["cd_events"]
+        rows.append((f"run_decode, mini 8 s bag ({mb:.1f} MB)",
+                     f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB, "
+                     f"{scans / r['wall_s']:.0f} scans/s and {n_cd / r['wall_s'] / 1e6:.2f} Mev/s end to end"))
+        rows += _micro(mini, args.repeat)
+    width = max(len(k) for k, _ in rows)
+    print(f"{'measure':<{width}}  result")
+    for key, value in rows:
+        print(f"{key:<{width}}  {value}")
+
+
+if __name__ == "__main__":
+    main()
