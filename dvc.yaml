@@ -16,3 +16,15 @@ stages:
         - simulate.${key}
       outs:
         - data/${key}/raw
+
+  decode:
+    foreach: ${sequences}
+    do:
+      cmd: octo decode --bag data/${item}/raw/bag --rig data/${item}/raw/rig --out data/${item}/decoded
+      deps:
+        - data/${item}/raw
+        - stages/decode
+        - schemas
+        - pipeline
+      outs:
+        - data/${item}/decoded

@@ -99,6 +99,22 @@ def simulate(preset: str, seed: int, duration: float | None, faults: str, out: P
     click.echo(f"wrote {out}: {sum(counts.values())} messages on {len(counts)} topics")
 
 
+@octo.command()
+@click.option("--bag", "bag", type=click.Path(path_type=Path), required=True,
+              help="rosbag2 directory, .mcap, ROS 1 .bag, or Ouster .pcap.")
+@click.option("--rig", "rig_dir", type=click.Path(path_type=Path), default=None,
+              help="Rig bundle directory (rig.yaml): stream names, roles, Ouster metadata, DBC.")
+@click.option("--metadata", "metadata_json", type=click.Path(path_type=Path), default=None,
+              help="Ouster metadata JSON (default: the rig's, or the .json beside a .pcap).")
+@click.option("--strict", is_flag=True, help="Exit 1 when the input is damaged (truncated, skipped messages...).")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Output shard directory (replaced).")
+def decode(bag: Path, rig_dir: Path | None, metadata_json: Path | None, strict: bool, out: Path) -> None:
+    """Decode a recording into device-clock shards, one directory per stream (see stages/decode/stage.py)."""
+    from stages.decode.stage import run_decode
+
+    sys.exit(run_decode(bag, out, rig_dir, metadata_json, strict))
+
+
 def main() -> None:
     """Console entry point."""
     try:
