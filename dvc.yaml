@@ -28,3 +28,20 @@ stages:
         - pipeline
       outs:
         - data/${item}/decoded
+
+  clock_sync:
+    foreach: ${sequences}
+    do:
+      cmd: >-
+        octo clock-sync --decoded data/${item}/decoded --rig data/${item}/raw/rig --params params.yaml
+        --out data/${item}/synced
+      deps:
+        - data/${item}/decoded
+        - data/${item}/raw
+        - stages/clock_sync
+        - schemas
+        - pipeline
+      params:
+        - clock_sync
+      outs:
+        - data/${item}/synced

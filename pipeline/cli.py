@@ -115,6 +115,44 @@ def decode(bag: Path, rig_dir: Path | None, metadata_json: Path | None, strict: 
     sys.exit(run_decode(bag, out, rig_dir, metadata_json, strict))
 
 
+@octo.command("clock-sync")
+@click.option("--decoded", type=click.Path(path_type=Path), required=True, help="The decode stage's output.")
+@click.option("--rig", "rig_dir", type=click.Path(path_type=Path), required=True, help="Rig bundle directory.")
+@click.option("--params", "params_path", type=click.Path(path_type=Path), default=None,
+              help="params.yaml whose `clock_sync` section overrides the defaults.")
+@click.option("--strict", is_flag=True, help="Exit 1 when a sensor cannot be synced.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Output shard directory (replaced).")
+def clock_sync(decoded: Path, rig_dir: Path, params_path: Path | None, strict: bool, out: Path) -> None:
+    """Fit every sensor clock to the main clock (coded PPS, Kalman + RTS) and put every stream on it."""
+    from pipeline.config import load_section
+    from stages.clock_sync.config import ClockSyncParams
+    from stages.clock_sync.stage import run_clock_sync
+
+    params = load_section(params_path, "clock_sync", ClockSyncParams) if params_path else ClockSyncParams()
+    sys.exit(run_clock_sync(decoded, rig_dir, out, params, strict))
+
+
+@octo.command()
+@click.argument("stage", type=click.Choice(["decode", "clock-sync"]))
+@click.option("--params", "params_path", type=click.Path(path_type=Path), default=Path("params.yaml"),
+              show_default=True, help="params.yaml listing the sequences.")
+@click.option("--data", "data_dir", type=click.Path(path_type=Path), default=Path("data"), show_default=True,
+              help="Folder holding <sequence>/raw (bag/, rig/).")
+@click.option("--scheduler", envvar="DASK_SCHEDULER_ADDRESS", default=None,
+              help="dask scheduler address (default: $DASK_SCHEDULER_ADDRESS, else a local cluster).")
+def batch(stage: str, params_path: Path, data_dir: Path, scheduler: str | None) -> None:
+    """Run STAGE for every sequence of params.yaml in parallel on dask (same code and layout as dvc repro)."""
+    from pipeline.batch import run_batch
+
+    results = run_batch("decode" if stage == "decode" else "clock_sync", params_path, data_dir, scheduler)
+    failed = 0
+    for r in results:
+        status = f"error: {r.error}" if r.error else f"exit {r.value}"
+        failed += bool(r.error) or r.value != 0
+        click.echo(f"{r.item.sequence_dir.name}: {status}")
+    sys.exit(1 if failed else 0)
+
+
 def main() -> None:
     """Console entry point."""
     try:

@@ -81,6 +81,7 @@ PRESETS: dict[str, Preset] = {
         ),
         event_render_hz=0.0,
         truth_every_n_frames=0,
+        event_packet_period_us=50_000,  # trigger-only streams: fewer, larger packets keep long recordings cheap
     ),
     "mini": Preset(
         name="mini",

@@ -28,42 +28,69 @@ ROLL_PER_LATERAL_ACCEL_RAD = 0.005
 
 @dataclass(frozen=True)
 class _Ramps:
-    """Sum of smootherstep ramps f(t) = sum_i amp_i * S((t - start_i) / dur_i), S = 6u^5 - 15u^4 + 10u^3."""
+    """Sum of smootherstep ramps f(t) = sum_i amp_i * S((t - start_i) / dur_i), S = 6u^5 - 15u^4 + 10u^3.
+
+    Only the ramps in progress somewhere in a query's time span are evaluated term by term; ramps that ended
+    before the span are summed in closed form (constant value, polynomial integrals) and ramps that start after
+    it contribute nothing. A long drive has hundreds of ramps, so this keeps the cost ~ samples x (few ramps).
+    """
 
     start_s: np.ndarray
     dur_s: np.ndarray
     amp: np.ndarray
 
-    def _u(self, t_s: np.ndarray) -> np.ndarray:
-        return (t_s[..., None] - self.start_s) / self.dur_s
+    def _active(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(in-progress ramp mask, ended ramp mask) for the span of `t_s`."""
+        t_s = np.asarray(t_s)
+        lo, hi = (float(t_s.min()), float(t_s.max())) if t_s.size else (0.0, -1.0)
+        end = self.start_s + self.dur_s
+        ended = end <= lo
+        return ~ended & (self.start_s < hi), ended
+
+    def _u(self, t_s: np.ndarray, m: np.ndarray) -> np.ndarray:
+        return (t_s[..., None] - self.start_s[m]) / self.dur_s[m]
 
     def value(self, t_s: np.ndarray) -> np.ndarray:
-        u = np.clip(self._u(t_s), 0.0, 1.0)
-        return (self.amp * u**3 * (10.0 + u * (-15.0 + 6.0 * u))).sum(-1)
+        m, ended = self._active(t_s)
+        u = np.clip(self._u(t_s, m), 0.0, 1.0)
+        return (self.amp[m] * u**3 * (10.0 + u * (-15.0 + 6.0 * u))).sum(-1) + self.amp[ended].sum()
 
     def integral(self, t_s: np.ndarray) -> np.ndarray:
         """Integral from -inf (all ramps start at 0) to t."""
-        u = self._u(t_s)
+        m, ended = self._active(t_s)
+        u = self._u(t_s, m)
         uc = np.clip(u, 0.0, 1.0)
         inner = uc**4 * (2.5 + uc * (-3.0 + uc))
         tail = np.maximum(u - 1.0, 0.0)
-        return (self.amp * self.dur_s * (inner + tail)).sum(-1)
+        a, st, d = self.amp[ended], self.start_s[ended], self.dur_s[ended]
+        done = a.sum() * t_s - (a * (st + 0.5 * d)).sum()  # sum of amp * (t - start - dur / 2)
+        return (self.amp[m] * self.dur_s[m] * (inner + tail)).sum(-1) + done
 
     def integral2(self, t_s: np.ndarray) -> np.ndarray:
         """Double integral from -inf to t."""
-        u = self._u(t_s)
+        m, ended = self._active(t_s)
+        u = self._u(t_s, m)
         uc = np.clip(u, 0.0, 1.0)
         inner = uc**5 * (0.5 + uc * (-0.5 + uc / 7.0))
         tail = np.maximum(u - 1.0, 0.0)
-        return (self.amp * self.dur_s**2 * (inner + 0.5 * tail + 0.5 * tail**2)).sum(-1)
+        # ended ramp i: amp * (dur^2 / 7 + dur * s / 2 + s^2 / 2) with s = t - end_i, expanded in powers of t
+        a, d = self.amp[ended], self.dur_s[ended]
+        e = self.start_s[ended] + d
+        c0 = (a * (d**2 / 7.0 - 0.5 * d * e + 0.5 * e**2)).sum()
+        c1 = (a * (0.5 * d - e)).sum()
+        c2 = 0.5 * a.sum()
+        done = c0 + c1 * t_s + c2 * t_s**2
+        return (self.amp[m] * self.dur_s[m] ** 2 * (inner + 0.5 * tail + 0.5 * tail**2)).sum(-1) + done
 
     def d1(self, t_s: np.ndarray) -> np.ndarray:
-        u = np.clip(self._u(t_s), 0.0, 1.0)
-        return (self.amp / self.dur_s * 30.0 * u**2 * (1.0 - u) ** 2).sum(-1)
+        m, _ = self._active(t_s)
+        u = np.clip(self._u(t_s, m), 0.0, 1.0)
+        return (self.amp[m] / self.dur_s[m] * 30.0 * u**2 * (1.0 - u) ** 2).sum(-1)
 
     def d2(self, t_s: np.ndarray) -> np.ndarray:
-        u = np.clip(self._u(t_s), 0.0, 1.0)
-        return (self.amp / self.dur_s**2 * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)).sum(-1)
+        m, _ = self._active(t_s)
+        u = np.clip(self._u(t_s, m), 0.0, 1.0)
+        return (self.amp[m] / self.dur_s[m] ** 2 * 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)).sum(-1)
 
 
 def _rot_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
@@ -149,7 +176,8 @@ class Trajectory:
         n = int(np.ceil(self.duration_s / _KNOT_DT_S))
         self._knot_t_s = np.linspace(0.0, self.duration_s, n + 1)
         a, b = self._knot_t_s[:-1], self._knot_t_s[1:]
-        inc = self._integrate_velocity(a, b)
+        step = 500  # knots per call: the ramp evaluation is (knots x ramps in progress), keep it small
+        inc = np.concatenate([self._integrate_velocity(a[i:i + step], b[i:i + step]) for i in range(0, n, step)])
         self._knot_xy = np.concatenate([np.zeros((1, 2)), np.cumsum(inc, axis=0)])
         self.path_length_m = float(self._speed.integral2(np.array(self.duration_s)))
 

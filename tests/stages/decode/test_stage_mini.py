@@ -23,8 +23,6 @@ from pipeline.shards import ShardSet, open_shards
 from stages.decode.stage import run_decode
 from stages.decode.video import VideoReader
 from stages.decode.video_frames import DecodedVideo
-from stages.simulate.presets import get_preset
-from stages.simulate.run import simulate
 
 pytestmark = pytest.mark.slow
 FAULTS = ("lidar_packet_loss", "evt3_time_high_corruption", "dropped_messages")
@@ -32,10 +30,11 @@ CAM, EVCAM = "cam0", "event_camera_0"
 
 
 @pytest.fixture(scope="module")
-def sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("decode_mini") / "sim"
-    simulate(get_preset("mini", 8.0), 0, FAULTS, out)
-    return out
+def sim(mini_faults_run: Path) -> Path:
+    """The shared short mini recording with these faults (tests/conftest.py)."""
+    faults = json.loads((mini_faults_run / "truth" / "faults.json").read_text())
+    assert set(faults) == set(FAULTS)
+    return mini_faults_run
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,115 @@
+"""Fixtures of the clock_sync stage tests: decoded and synced recordings (session-scoped), truth helpers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.shards import ShardSet, open_shards
+from stages.clock_sync.config import ClockSyncParams
+from stages.clock_sync.stage import run_clock_sync
+
+SYNC20_DURATION_S = 1200.0
+SYNC20_FAULTS = ("spurious_edges", "missed_pps")
+
+
+def _decode(run: Path, out: Path) -> Path:
+    from stages.decode.stage import run_decode
+
+    assert run_decode(run / "bag", out, run / "rig", None, False) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def mini_decoded(mini_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The `mini_run` recording decoded (with its rig bundle)."""
+    return _decode(mini_run, tmp_path_factory.mktemp("mini_decoded") / "decoded")
+
+
+@pytest.fixture(scope="session")
+def mini_synced(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`mini_decoded` clock-synced with the default parameters (events mapped on read)."""
+    out = tmp_path_factory.mktemp("mini_synced") / "synced"
+    assert run_clock_sync(mini_decoded, mini_run / "rig", out, strict=True) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def sync20_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 20-minute trigger-only `sync` recording (seed 3) with spurious edges and missed PPS."""
+    from stages.simulate.presets import get_preset
+    from stages.simulate.run import simulate
+
+    out = tmp_path_factory.mktemp("sync20") / "run"
+    simulate(get_preset("sync", SYNC20_DURATION_S), 3, SYNC20_FAULTS, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def sync20_synced(sync20_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(decoded, synced) directories of `sync20_run`."""
+    decoded = _decode(sync20_run, tmp_path_factory.mktemp("sync20_decoded") / "decoded")
+    out = tmp_path_factory.mktemp("sync20_synced") / "synced"
+    run_clock_sync(decoded, sync20_run / "rig", out, ClockSyncParams(qa_figures=False))
+    return decoded, out
+
+
+class Truth:
+    """Truth of a simulated run: clock maps (piecewise-linear knots) and tables."""
+
+    def __init__(self, run: Path) -> None:
+        self.run = run
+        self.shards: ShardSet = open_shards(run, stage="simulate")
+
+    def faults(self) -> dict:
+        return json.loads((self.run / "truth" / "faults.json").read_text())
+
+    def table(self, name: str) -> dict[str, np.ndarray]:
+        t = self.shards.read_table(f"truth/{name}")
+        return {c: t.column(c).to_numpy(zero_copy_only=False) for c in t.column_names}
+
+    def to_main(self, clock: str, t_dev_ns: np.ndarray) -> np.ndarray:
+        """True main int64 ns of device times of `clock` (knot interpolation, as the simulator's clocks)."""
+        k = self.table(f"clocks/{clock}")
+        return self._interp(t_dev_ns, k["t_dev_ns"], k["t_ns"])
+
+    def to_device(self, clock: str, t_ns: np.ndarray) -> np.ndarray:
+        """True device int64 ns of main times on `clock`."""
+        k = self.table(f"clocks/{clock}")
+        return self._interp(t_ns, k["t_ns"], k["t_dev_ns"])
+
+    @staticmethod
+    def _interp(x: np.ndarray, xk: np.ndarray, yk: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.int64)
+        j = np.clip(np.searchsorted(xk, x, side="right") - 1, 0, xk.size - 2)
+        slope = (yk[j + 1] - yk[j]).astype(np.float64) / (xk[j + 1] - xk[j]).astype(np.float64)
+        return yk[j] + np.rint((x - xk[j]).astype(np.float64) * slope).astype(np.int64)
+
+    @staticmethod
+    def rms_us(err_ns: np.ndarray) -> float:
+        """RMS of int64 ns errors, in µs."""
+        return float(np.sqrt(np.mean(np.asarray(err_ns, dtype=np.float64) ** 2))) / 1e3
+
+    @staticmethod
+    def match(truth_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+        """Index into `truth_keys` of each of `keys` (all must be present exactly)."""
+        order = np.argsort(truth_keys, kind="stable")
+        j = order[np.clip(np.searchsorted(truth_keys[order], keys), 0, order.size - 1)]
+        assert np.array_equal(truth_keys[j], keys), "a synced row has no truth row with the same key"
+        return j
+
+    @staticmethod
+    def nearest(truth_t: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(N,) the truth time nearest to each of `t`."""
+        s = np.sort(truth_t)
+        j = np.clip(np.searchsorted(s, t), 1, s.size - 1)
+        return np.where(np.abs(s[j] - t) < np.abs(s[j - 1] - t), s[j], s[j - 1])
+
+
+@pytest.fixture(scope="session")
+def truth_of():
+    """Factory: run directory -> Truth."""
+    return Truth

@@ -1,0 +1,71 @@
+"""A sensor that cannot be synced gets an error entry (report and manifest) while the others are synced."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.errors import ShardError
+from pipeline.shards import open_shards
+from stages.clock_sync.clock_store import load_clock
+from stages.clock_sync.config import ClockSyncParams
+from stages.clock_sync.stage import REPORT_FILE, run_clock_sync
+
+
+@pytest.fixture(scope="module")
+def broken(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPathFactory):
+    """mini synced with min_pulses=11 (cam0 has 10) and a rig event camera whose topic is not in the bag."""
+    tmp = tmp_path_factory.mktemp("broken")
+    rig = tmp / "rig"
+    shutil.copytree(mini_run / "rig", rig)
+    doc = yaml.safe_load((rig / "rig.yaml").read_text())
+    extra = dict(doc["sensors"]["event_camera_0"], topic="/event_camera_9/events")
+    doc["sensors"]["event_camera_9"] = extra
+    (rig / "rig.yaml").write_text(yaml.safe_dump(doc))
+    params = ClockSyncParams(min_pulses=11, qa_figures=False)
+    status = run_clock_sync(mini_decoded, rig, tmp / "synced", params, strict=True)
+    lenient = run_clock_sync(mini_decoded, rig, tmp / "synced_lenient", params)
+    return status, lenient, open_shards(tmp / "synced")
+
+
+def test_too_few_pulses_and_missing_stream_are_error_entries(broken):
+    status, lenient, syn = broken
+    assert status == 1 and lenient == 0
+    rep = json.loads((syn.directory / REPORT_FILE).read_text())
+    cam = rep["sensors"]["cam0"]
+    assert cam["status"] == "error" and "10 pulses assigned a main second, need >= 11" in cam["error"]
+    ev9 = rep["sensors"]["event_camera_9"]
+    assert ev9["status"] == "error" and "no decoded stream 'event_camera_9/trigger'" in ev9["error"]
+    assert len(rep["errors"]) == 2
+    warnings = syn.manifest["warnings"]
+    assert any("'cam0' not synced" in w for w in warnings) and any("'event_camera_9'" in w for w in warnings)
+    assert syn.manifest["qa"]["sensors"]["cam0"]["status"] == "error"
+    # the others are synced; cam0's streams are left out with the reason
+    for sensor in ("event_camera_0", "imu", "lidar", "gps", "can"):
+        assert rep["sensors"][sensor]["status"] == "ok", sensor
+    assert "imu/imu" in syn.streams and "event_camera_0/trigger" in syn.streams
+    assert "cam0/meta" not in syn.streams and "cam0/frames" not in syn.streams
+    assert syn.manifest["qa"]["skipped_streams"]["cam0/meta"] == "sensor 'cam0' not synced"
+    with pytest.raises(ShardError, match="no clock for sensor 'cam0'"):
+        load_clock(syn, "cam0")
+
+
+def test_without_the_imu_the_host_clock_streams_are_errors_too(mini_run: Path, mini_decoded: Path, tmp_path: Path):
+    # min_pulses=12: the IMU (11 pulses) fails, so there is no host clock for GPS and CAN; the Ouster (12
+    # pulses implied by its polls) is still synced, without coarse host times
+    assert run_clock_sync(mini_decoded, mini_run / "rig", tmp_path / "s", ClockSyncParams(min_pulses=12,
+                                                                                        qa_figures=False)) == 0
+    syn = open_shards(tmp_path / "s")
+    rep = json.loads((syn.directory / REPORT_FILE).read_text())
+    assert rep["host"]["status"] == "error" and "reference VectorNav 'imu' failed" in rep["host"]["error"]
+    for sensor in ("gps", "can"):
+        assert "host clock, which was not fitted" in rep["sensors"][sensor]["error"]
+    assert rep["sensors"]["lidar"]["status"] == "ok"
+    assert rep["sensors"]["lidar"]["extraction"]["coarse_times"] is False
+    assert "lidar/time_status" not in syn.streams  # mapped by its host stamps
+    assert syn.manifest["qa"]["skipped_streams"]["lidar/time_status"] == "clock 'host' not fitted"
+    assert "lidar/scans" in syn.streams and "gps/fix" not in syn.streams
