@@ -36,9 +36,9 @@ def mini_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def mini_faults_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A short `mini` recording (8 s, seed 1) with the rendered-sensor and message faults."""
+    """A short `mini` recording (8 s, seed 0) with the rendered-sensor and message faults."""
     faults = ("lidar_packet_loss", "evt3_time_high_corruption", "dropped_messages")
-    return _simulate(tmp_path_factory.mktemp("mini_faults") / "run", "mini", MINI_FAULTS_DURATION_S, 1, faults)
+    return _simulate(tmp_path_factory.mktemp("mini_faults") / "run", "mini", MINI_FAULTS_DURATION_S, 0, faults)
 
 
 @pytest.fixture(scope="session")
