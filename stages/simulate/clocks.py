@@ -64,6 +64,18 @@ DEFAULT_CLOCKS: dict[str, ClockParams] = {
 }
 
 
+def interp_knots(x: np.ndarray, xk: np.ndarray, yk: np.ndarray) -> np.ndarray:
+    """Piecewise-linear map of int64 `x` through increasing int64 knots (xk, yk), extended beyond the ends.
+
+    Differences are formed in int64 before the float slope, so absolute ns keep their precision; the result is
+    rounded to int64 ns. This is how truth clock maps (`knots()`, truth/clocks/*) are to be evaluated.
+    """
+    x = np.asarray(x, dtype=np.int64)
+    j = np.clip(np.searchsorted(xk, x, side="right") - 1, 0, xk.size - 2)
+    slope = (yk[j + 1] - yk[j]).astype(np.float64) / (xk[j + 1] - xk[j]).astype(np.float64)
+    return yk[j] + np.rint((x - xk[j]).astype(np.float64) * slope).astype(np.int64)
+
+
 class DeviceClock:
     """Piecewise-linear device clock over main times ``[t_start_ns, t_end_ns]`` (extended linearly beyond)."""
 
@@ -113,20 +125,13 @@ class DeviceClock:
         )
         return self._skew_ppm[j]
 
-    @staticmethod
-    def _interp(x: np.ndarray, xk: np.ndarray, yk: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.int64)
-        j = np.clip(np.searchsorted(xk, x, side="right") - 1, 0, xk.size - 2)
-        slope = (yk[j + 1] - yk[j]).astype(np.float64) / (xk[j + 1] - xk[j]).astype(np.float64)
-        return yk[j] + np.rint((x - xk[j]).astype(np.float64) * slope).astype(np.int64)
-
     def to_device(self, t_ns: np.ndarray) -> np.ndarray:
         """Main-clock int64 ns -> device-clock int64 ns (vectorised)."""
-        return self._interp(t_ns, self._t, self._d)
+        return interp_knots(t_ns, self._t, self._d)
 
     def to_main(self, t_dev_ns: np.ndarray) -> np.ndarray:
         """Device-clock int64 ns -> main-clock int64 ns (inverse of ``to_device`` within 1 ns)."""
-        return self._interp(t_dev_ns, self._d, self._t)
+        return interp_knots(t_dev_ns, self._d, self._t)
 
     def observe_edges(self, t_ns: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Device times (int64 ns) at which the device captures edges at main times ``t_ns``, with jitter."""

@@ -11,6 +11,7 @@ import pytest
 from pipeline.shards import ShardSet, open_shards
 from stages.clock_sync.config import ClockSyncParams
 from stages.clock_sync.stage import run_clock_sync
+from stages.simulate.clocks import interp_knots
 
 SYNC20_DURATION_S = 1200.0
 SYNC20_FAULTS = ("spurious_edges", "missed_pps")
@@ -74,19 +75,12 @@ class Truth:
     def to_main(self, clock: str, t_dev_ns: np.ndarray) -> np.ndarray:
         """True main int64 ns of device times of `clock` (knot interpolation, as the simulator's clocks)."""
         k = self.table(f"clocks/{clock}")
-        return self._interp(t_dev_ns, k["t_dev_ns"], k["t_ns"])
+        return interp_knots(t_dev_ns, k["t_dev_ns"], k["t_ns"])
 
     def to_device(self, clock: str, t_ns: np.ndarray) -> np.ndarray:
         """True device int64 ns of main times on `clock`."""
         k = self.table(f"clocks/{clock}")
-        return self._interp(t_ns, k["t_ns"], k["t_dev_ns"])
-
-    @staticmethod
-    def _interp(x: np.ndarray, xk: np.ndarray, yk: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.int64)
-        j = np.clip(np.searchsorted(xk, x, side="right") - 1, 0, xk.size - 2)
-        slope = (yk[j + 1] - yk[j]).astype(np.float64) / (xk[j + 1] - xk[j]).astype(np.float64)
-        return yk[j] + np.rint((x - xk[j]).astype(np.float64) * slope).astype(np.int64)
+        return interp_knots(t_ns, k["t_ns"], k["t_dev_ns"])
 
     @staticmethod
     def rms_us(err_ns: np.ndarray) -> float:

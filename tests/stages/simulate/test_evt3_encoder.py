@@ -5,31 +5,16 @@ import numpy as np
 import pytest
 
 from stages.simulate.evt3_encoder import corrupt_time_high, encode_evt3, split_packets, word_times_us
+from tests.helpers.evt3_streams import H, W, synthetic_bursts
 
-W, H = 1280, 720
 TICK_US = 4096
-
-
-def _synthetic(rng: np.random.Generator, n_bursts: int, t0_us: int, t1_us: int):
-    """Time-sorted CD bursts: runs of 1..~15 events on one row, same t and p, x rising by 1-3 px."""
-    t_b = np.sort(rng.integers(t0_us, t1_us, n_bursts))
-    length = rng.geometric(0.3, n_bursts)
-    burst = np.repeat(np.arange(n_bursts), length)
-    steps = rng.integers(1, 4, burst.size)
-    cum = np.cumsum(steps)
-    start = np.repeat(np.cumsum(length) - length, length)
-    x = rng.integers(0, W - 64, n_bursts)[burst] + cum - cum[start]
-    y = rng.integers(0, H, n_bursts)[burst]
-    p = rng.integers(0, 2, n_bursts)[burst]
-    keep = x < W
-    return t_b[burst][keep], x[keep].astype(np.uint16), y[keep].astype(np.uint16), p[keep].astype(np.uint8)
 
 
 @pytest.fixture(scope="module")
 def stream():
     """Events + 400 triggers from 16.70 s to 52.0 s (3 roll-overs of 2^24 us), quiet from 30.0 s to 31.5 s."""
     rng = np.random.default_rng(99)
-    t, x, y, p = _synthetic(rng, 60_000, 16_700_000, 52_000_000)
+    t, x, y, p = synthetic_bursts(rng, 60_000, 16_700_000, 52_000_000)
     keep = (t < 30_000_000) | (t >= 31_500_000)
     t, x, y, p = t[keep], x[keep], y[keep], p[keep]
     tt = np.sort(rng.integers(16_700_000, 52_000_000, 400))
