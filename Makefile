@@ -10,8 +10,9 @@ DEBIAN_PACKAGES := libusb-1.0-0
 
 .PHONY: run test lint setup sysdeps clean
 
+# dvc runs the stage commands (`octo ...`) through the shell: put the virtualenv first on PATH.
 run: setup
-	$(VENV)/bin/dvc repro
+	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
 
 test: setup lint
 	$(PY) -m pytest
