@@ -16,12 +16,12 @@ import time
 from pathlib import Path
 
 RUN = """
-import json, sys
+import json, resource, sys
 from pathlib import Path
 from stages.simulate.presets import get_preset
 from stages.simulate.run import simulate
 counts = simulate(get_preset(sys.argv[1], float(sys.argv[2])), 0, (), Path(sys.argv[3]))
-print(json.dumps(counts))
+print(json.dumps({"counts": counts, "peak_rss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}))
 """
 
 
@@ -37,11 +37,12 @@ def bench(preset: str, duration_s: float, out: Path) -> dict:
                           text=True, check=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    counts = json.loads(proc.stdout.strip().splitlines()[-1])
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    counts = report["counts"]
     with BagReader(out / "bag") as bag:
         stats = bag.scan_topics()
     return {"preset": preset, "duration_s": duration_s, "wall_s": wall, "cpu_s": after.ru_utime - before.ru_utime,
-            "peak_rss_mib": after.ru_maxrss / 1024, "messages": sum(counts.values()),
+            "peak_rss_mib": report["peak_rss_kib"] / 1024, "messages": sum(counts.values()),
             "bag_mb": (out / "bag" / "bag.mcap").stat().st_size / 1e6, "stats": stats}
 
 
