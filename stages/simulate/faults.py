@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.errors import ConfigError
+
 FAULT_NAMES = (
     "spurious_edges",
     "missed_pps",
@@ -78,7 +80,10 @@ class FaultPlan:
             return {}
         first_s, last_s = 7, self.t_end_ns // NS_PER_S - 2
         if last_s < first_s:
-            raise ValueError("spurious_edges needs a recording that reaches main second 9")
+            raise ConfigError(
+                "fault spurious_edges needs a recording that reaches main second 9 (the recording starts 3 s "
+                "before second 0): use --duration 13 or longer, or drop the fault"
+            )
         out = {}
         for line in SPURIOUS_LINES:
             seconds = np.sort(self.rng.choice(np.arange(first_s, last_s + 1), size=3, replace=last_s - first_s < 2))

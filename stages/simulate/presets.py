@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+MIN_DURATION_S = 8.0  # the shortest drive `Trajectory` plans (rest, accelerate, turn, stop)
+
 
 @dataclass(frozen=True)
 class CameraSpec:
@@ -62,8 +64,9 @@ class Preset:
         """This preset with another duration (None keeps the preset's)."""
         if duration_s is None:
             return self
-        if duration_s <= 0:
-            raise ValueError(f"--duration {duration_s}: must be positive")
+        if duration_s < MIN_DURATION_S:
+            raise ValueError(f"--duration {duration_s}: the drive model needs at least {MIN_DURATION_S:.0f} s "
+                             "(rest, accelerate, turn, stop)")
         return replace(self, duration_s=float(duration_s))
 
 

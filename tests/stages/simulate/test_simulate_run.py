@@ -278,3 +278,18 @@ def test_octo_info_reports_rates_and_bytes(mini_run: Path) -> None:
     assert abs(float(rows["/vectornav/imu"][3]) - 400.0) < 1.0
     assert abs(float(rows["/cam_sync/cam0/meta"][3]) - 100.0) < 0.5
     assert abs(float(rows["/lidar_packets"][3]) - 640.0) < 10.0
+
+
+def test_bad_simulate_arguments_are_clear_errors_and_leave_nothing(tmp_path: Path) -> None:
+    from pipeline.errors import ConfigError
+
+    runner = CliRunner()
+    out = tmp_path / "x"
+    result = runner.invoke(octo, ["simulate", "--preset", "mini", "--seed", "0", "--duration", "5", "--out", str(out)])
+    assert result.exit_code == 2 and "needs at least 8 s" in result.output
+    result = runner.invoke(octo, ["simulate", "--preset", "sync", "--seed", "0", "--faults", "cold", "--out", str(out)])
+    assert result.exit_code == 2 and "unknown fault 'cold'" in result.output
+    result = runner.invoke(octo, ["simulate", "--preset", "sync", "--seed", "0", "--duration", "8", "--faults",
+                                  "spurious_edges", "--out", str(out)])
+    assert isinstance(result.exception, ConfigError) and "--duration 13" in str(result.exception)
+    assert not out.exists() and not list(tmp_path.glob(".x.partial-*"))
