@@ -32,15 +32,12 @@ def _col(table, name):
     return table.column(name).to_numpy(zero_copy_only=False)
 
 
-def test_all_but_the_event_cameras_synced(sync20):
-    *_, rep = sync20
-    for sensor, entry in rep["sensors"].items():
-        assert entry["status"] == "ok" or sensor in EVENT_CAMERAS, sensor
-
-
-def test_event_cameras_synced(sync20):
+def test_every_sensor_synced(sync20):
     *_, rep = sync20
     assert rep["errors"] == []
+    assert set(EVENT_CAMERAS) <= set(rep["sensors"])
+    for sensor, entry in rep["sensors"].items():
+        assert entry["status"] == "ok", sensor
 
 
 def test_imu_and_flir_frames(sync20):
