@@ -369,7 +369,3 @@ class BagWriter:
         self._writer.write(conn, int(log_time_ns), data)
         self.count += 1
 
-
-def open_bag(path: str | Path) -> BagReader:
-    """Open a bag for reading (context manager); see `BagReader`."""
-    return BagReader(path)

@@ -19,26 +19,18 @@ class Recorder:
 
     def __init__(self, bag: BagWriter) -> None:
         self.bag = bag
-        self._heap: list[tuple[int, int, str, Any, bool]] = []
+        self._heap: list[tuple[int, int, str, Any]] = []
         self._seq = 0
         self.counts: dict[str, int] = {}
 
     def add(self, topic: str, record_ns: int, msg: Any) -> None:
         """Queue a message object for `topic` recorded at host time `record_ns`."""
-        heapq.heappush(self._heap, (int(record_ns), self._seq, topic, msg, False))
-        self._seq += 1
-
-    def add_raw(self, topic: str, record_ns: int, data: bytes) -> None:
-        """Queue pre-serialised CDR bytes."""
-        heapq.heappush(self._heap, (int(record_ns), self._seq, topic, data, True))
+        heapq.heappush(self._heap, (int(record_ns), self._seq, topic, msg))
         self._seq += 1
 
     def flush(self, before_ns: int | None = None) -> None:
         """Write every queued message recorded before `before_ns` (all of them when None)."""
         while self._heap and (before_ns is None or self._heap[0][0] < before_ns):
-            record_ns, _, topic, payload, raw = heapq.heappop(self._heap)
-            if raw:
-                self.bag.write_raw(topic, record_ns, payload)
-            else:
-                self.bag.write(topic, record_ns, payload)
+            record_ns, _, topic, msg = heapq.heappop(self._heap)
+            self.bag.write(topic, record_ns, msg)
             self.counts[topic] = self.counts.get(topic, 0) + 1
