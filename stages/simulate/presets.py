@@ -70,6 +70,13 @@ class Preset:
         return replace(self, duration_s=float(duration_s))
 
 
+# The real rig's cameras (REFERENCE_PIPELINE 0.3): index 1 is left, index 0 right.
+RIG_RGB_CAMERAS = (CameraSpec("cam1", "left", 1920, 1456, 70.0), CameraSpec("cam0", "right", 1920, 1456, 70.0))
+RIG_EVENT_CAMERAS = (
+    CameraSpec("event_camera_1", "left", 640, 480, 70.0),
+    CameraSpec("event_camera_0", "right", 640, 480, 70.0),
+)
+
 PRESETS: dict[str, Preset] = {
     "sync": Preset(
         name="sync",
@@ -77,11 +84,8 @@ PRESETS: dict[str, Preset] = {
         start_main_s=-3.0,
         render=False,
         lidar=LidarSpec(64, 1024, 10),
-        rgb_cameras=(CameraSpec("cam1", "left", 1920, 1456, 70.0), CameraSpec("cam0", "right", 1920, 1456, 70.0)),
-        event_cameras=(
-            CameraSpec("event_camera_1", "left", 640, 480, 70.0),
-            CameraSpec("event_camera_0", "right", 640, 480, 70.0),
-        ),
+        rgb_cameras=RIG_RGB_CAMERAS,
+        event_cameras=RIG_EVENT_CAMERAS,
         event_render_hz=0.0,
         truth_every_n_frames=0,
         event_packet_period_us=50_000,  # trigger-only streams: fewer, larger packets keep long recordings cheap
@@ -103,11 +107,8 @@ PRESETS: dict[str, Preset] = {
         start_main_s=-3.0,
         render=True,
         lidar=LidarSpec(64, 2048, 10),
-        rgb_cameras=(CameraSpec("cam1", "left", 1920, 1456, 70.0), CameraSpec("cam0", "right", 1920, 1456, 70.0)),
-        event_cameras=(
-            CameraSpec("event_camera_1", "left", 640, 480, 70.0),
-            CameraSpec("event_camera_0", "right", 640, 480, 70.0),
-        ),
+        rgb_cameras=RIG_RGB_CAMERAS,
+        event_cameras=RIG_EVENT_CAMERAS,
         event_render_hz=500.0,
         truth_every_n_frames=10,
     ),
