@@ -10,6 +10,12 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def _git(*args: str) -> str:
+    """Output of a git command in this checkout (raises OSError / SubprocessError when git cannot answer)."""
+    return subprocess.run(["git", "-C", str(REPO_ROOT), *args], capture_output=True, text=True, check=True,
+                          timeout=10).stdout.strip()
+
+
 @cache
 def code_version() -> str:
     """``<package version>+g<commit>`` (``.dirty`` with uncommitted changes), or the bare package version."""
@@ -18,20 +24,8 @@ def code_version() -> str:
     except PackageNotFoundError:
         base = "0+unknown"
     try:
-        commit = subprocess.run(
-            ["git", "-C", str(REPO_ROOT), "rev-parse", "--short=12", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=10,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-            timeout=10,
-        ).stdout.strip()
+        commit = _git("rev-parse", "--short=12", "HEAD")
+        dirty = _git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return base
     return f"{base}+g{commit}{'.dirty' if dirty else ''}"
