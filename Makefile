@@ -1,6 +1,8 @@
 # Two entry points, each doing all of its own set-up on a fresh machine:
-#   make run   - simulate the mini sequence and run the DVC pipeline on it
-#   make test  - lint and run the test suite
+#   make run   - simulate the mini sequence and run the DVC pipeline on it (ends by printing the report's path)
+#   make test  - lint and run the whole test suite (what CI runs)
+# and, for faster feedback while working:
+#   make test-fast - lint and the tests that need no long simulated recording (pytest -m "not slow")
 SHELL := /bin/bash
 PYTHON ?= python3.11
 VENV ?= .venv
@@ -8,17 +10,24 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.octosense-installed
 DEBIAN_PACKAGES := libusb-1.0-0
 
-.PHONY: run test lint setup sysdeps clean
+.PHONY: run test test-fast lint setup sysdeps clean
 
 # dvc runs the stage commands (`octo ...`) through the shell: put the virtualenv first on PATH.
 run: setup
 	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
+	@echo "report: $(CURDIR)/data/mini/report/report.html"
 
-test: setup lint
+test: setup lint browser
 	$(PY) -m pytest
 
+test-fast: setup lint browser
+	$(PY) -m pytest -m "not slow"
+
+# ruff, mypy and the import-layering contracts of pyproject.toml ([tool.importlinter]).
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy app pipeline stages schemas models
+	$(VENV)/bin/lint-imports
 
 setup: sysdeps $(STAMP)
 
@@ -33,6 +42,24 @@ sysdeps:
 	    exit 1; \
 	  fi; \
 	fi
+
+# --- report browser test (stages/report, tests/stages/report/test_report_browser.py) -------------------------------
+# The test opens the report page in Debian's Chromium, driven by the `playwright` package of the dev extras (never
+# `playwright install`: nothing is downloaded outside the package registries). As root we install it; otherwise
+# we say how, and the test skips (it fails instead under CI, which runs as root). `make run` does not need it.
+BROWSER_PACKAGES := chromium
+CHROMIUM := /usr/bin/chromium
+.PHONY: browser
+browser:
+	@if [ ! -x $(CHROMIUM) ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Debian packages: $(BROWSER_PACKAGES)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(BROWSER_PACKAGES) >/dev/null; \
+	  else \
+	    echo "missing $(CHROMIUM): the report's browser test will skip. Run: sudo apt-get install -y $(BROWSER_PACKAGES)"; \
+	  fi; \
+	fi
+# --- end of the report browser block -------------------------------------------------------------------------------
 
 # torch first, pinned, so pip takes the local CPU wheel; then the project with every transitive version pinned
 # by constraints.txt; then ouster-sdk without its stale pins (see pyproject.toml).

@@ -1,3 +1,5 @@
+# The DAG, one entry per registered stage (app/registry.py). Each entry is what the stage's declaration implies
+# (pipeline/dvc_check.py; tests/app/test_registry.py fails when the two drift apart).
 vars:
   - params.yaml
 
@@ -5,9 +7,7 @@ stages:
   simulate:
     foreach: ${simulate}
     do:
-      cmd: >-
-        octo simulate --preset ${item.preset} --seed ${item.seed} --duration ${item.duration_s}
-        --faults "${item.faults}" --out data/${key}/raw
+      cmd: octo simulate --params params.yaml --params-section simulate.${key} --out data/${key}/raw
       deps:
         - stages/simulate
         - schemas
@@ -20,21 +20,21 @@ stages:
   decode:
     foreach: ${sequences}
     do:
-      cmd: octo decode --bag data/${item}/raw/bag --rig data/${item}/raw/rig --out data/${item}/decoded
+      cmd: octo decode data/${item} --params params.yaml
       deps:
         - data/${item}/raw
         - stages/decode
         - schemas
         - pipeline
+      params:
+        - decode
       outs:
         - data/${item}/decoded
 
   clock_sync:
     foreach: ${sequences}
     do:
-      cmd: >-
-        octo clock-sync --decoded data/${item}/decoded --rig data/${item}/raw/rig --params params.yaml
-        --out data/${item}/synced
+      cmd: octo clock-sync data/${item} --params params.yaml
       deps:
         - data/${item}/decoded
         - data/${item}/raw
@@ -45,3 +45,19 @@ stages:
         - clock_sync
       outs:
         - data/${item}/synced
+
+  report:
+    foreach: ${sequences}
+    do:
+      cmd: octo report data/${item} --params params.yaml
+      deps:
+        - data/${item}/raw
+        - data/${item}/decoded
+        - data/${item}/synced
+        - stages/report
+        - schemas
+        - pipeline
+      params:
+        - report
+      outs:
+        - data/${item}/report

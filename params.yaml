@@ -1,8 +1,12 @@
-# Sequences the per-sequence stages run over (directories data/<name>/raw hold each recording: bag/ + rig/).
+# One section per stage (the registry in app/registry.py; each section is loaded strictly into the stage's
+# frozen params dataclass: an unknown key is an error naming it). A key left out takes the dataclass default;
+# every tunable is listed, with its unit and meaning, in the stage's params module.
+
+# Sequences the per-sequence stages run over (data/<name>/raw holds each recording: bag/ + rig/).
 sequences:
   - mini
 
-# Simulated sequences: `octo simulate` writes data/<name>/raw (bag/, rig/, truth/).
+# Simulated sequences (stages/simulate/params.py: SimulateParams): `octo simulate` writes data/<name>/raw.
 simulate:
   mini:
     preset: mini
@@ -10,11 +14,23 @@ simulate:
     duration_s: 15.0
     faults: ""
 
+# Decode (stages/decode/params.py: DecodeParams).
+decode:
+  strict: false
+  reorder_window_ns: 500000000
+  default_video_rate_hz: 100
+  lidar_compress_npz: false
+
 # Clock sync (stages/clock_sync/config.py: ClockSyncParams); Kalman noise per sensor comes from each rig.yaml.
 clock_sync:
+  strict: false
   max_extrapolation_s: 10.0
   gate_sigma: 5.0
   gate_after: 30
   min_pulses: 10
   event_strategy: on_read
   qa_figures: true
+
+# Report (stages/report/params.py: ReportParams): one HTML page per sequence, data/<name>/report/report.html.
+report:
+  embed_max_mb: 20.0

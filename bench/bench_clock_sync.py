@@ -36,16 +36,17 @@ import pyarrow as pa
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
+from pipeline.rig_bundle import load_rig  # noqa: E402
 from pipeline.shards import ShardWriter, open_shards  # noqa: E402
-from schemas.rig import load_rig  # noqa: E402
 from schemas.shards import EVENTS_CD, EVENTS_CD_MAIN  # noqa: E402
+from schemas.units import NS_PER_S  # noqa: E402
+from stages.clock_sync.api import iter_events_on_main  # noqa: E402
 from stages.clock_sync.clock_store import MAX_EXTRAPOLATION_PARAM, main_clock, write_clock  # noqa: E402
 from stages.clock_sync.config import ClockSyncParams  # noqa: E402
-from stages.clock_sync.events_on_main import iter_events_on_main, map_cd_batch  # noqa: E402
+from stages.clock_sync.events_on_main import map_cd_batch  # noqa: E402
 from stages.clock_sync.kalman import fit_clock_kind  # noqa: E402
 from stages.clock_sync.stage import ClockSyncRun  # noqa: E402
 
-NS_PER_S = 1_000_000_000
 SENSOR = "event_camera_0"
 
 
@@ -185,10 +186,11 @@ def main() -> None:
             simulate(get_preset("sync", 600.0), 0, ("spurious_edges", "missed_pps"), run)
         decoded = args.decoded
         if decoded is None:
-            from stages.decode.stage import run_decode
+            from stages.decode.params import DecodeParams
+            from stages.decode.stage import run as decode
 
             decoded = tmp / "decoded"
-            run_decode(run / "bag", decoded, run / "rig", None, False)
+            decode(DecodeParams(), {"bag": run / "bag", "rig": run / "rig", "metadata": None}, decoded)
         result = {"pulse_sync": pulse_sync(run, decoded, tmp, args.repeat),
                   "events": events(tmp, args.events, args.repeat)}
     print(json.dumps(result, indent=2))

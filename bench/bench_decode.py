@@ -2,10 +2,10 @@
 
 What it measures (each end-to-end run in its own subprocess, so its peak RSS is that run's alone):
 
-- `run_decode` on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta, VectorNav,
+- the decode stage (`stages.decode.stage.run`) on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta, VectorNav,
   Ouster time status, GPS, CAN): wall time, bag MB/s, peak RSS -- the memory-bound check (RSS must not grow
   with the recording's length);
-- `run_decode` on a `mini` bag (8 s: 320x240 events, 480x360 HEVC, Ouster 64x1024 packets): wall time, MB/s,
+- the decode stage (`stages.decode.stage.run`) on a `mini` bag (8 s: 320x240 events, 480x360 HEVC, Ouster 64x1024 packets): wall time, MB/s,
   peak RSS;
 - on the mini bag's packets: raw bag read MB/s (no deserialisation), EVT3 decode Mev/s of our `Evt3Decoder`
   beside the `evt3` PyPI decoder on the same packets (best of `--repeat`, warm), and LiDAR scans/s of
@@ -50,10 +50,11 @@ def _peak_rss_mb() -> float:
 
 
 def _worker_decode(bag: str, rig: str, out: str) -> None:
-    from stages.decode.stage import run_decode
+    from stages.decode.params import DecodeParams
+    from stages.decode.stage import run
 
     t0 = time.perf_counter()
-    rc = run_decode(Path(bag), Path(out), Path(rig), None, strict=False)
+    rc = run(DecodeParams(), {"bag": Path(bag), "rig": Path(rig), "metadata": None}, Path(out))
     wall = time.perf_counter() - t0
     rss_mb = _peak_rss_mb()
     print(json.dumps({"rc": rc, "wall_s": wall, "maxrss_mb": rss_mb}))
@@ -95,8 +96,8 @@ def _packets(bag: Path, topic: str, key: str) -> list[bytes]:
 def _micro(sim_dir: Path, repeat: int) -> list[tuple[str, str]]:
     import evt3
 
-    from stages.decode.evt3_decoder import Evt3Decoder
-    from stages.decode.ouster import OusterScanDecoder
+    from stages.decode.codecs.evt3 import Evt3Decoder
+    from stages.decode.codecs.ouster import OusterScanDecoder
 
     bag = sim_dir / "bag"
     rows = []
@@ -159,14 +160,14 @@ def main() -> None:
             sim = _simulate("sync", duration, tmp_dir / f"sync{int(duration)}")
             r = _decode_subprocess(sim, tmp_dir / f"out_sync{int(duration)}")
             mb = _bag_bytes(sim / "bag") / 1e6
-            rows.append((f"run_decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
+            rows.append((f"decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
                          f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB"))
         r = _decode_subprocess(mini, tmp_dir / "out_mini")
         mb = _bag_bytes(mini / "bag") / 1e6
         manifest = json.loads((tmp_dir / "out_mini" / "_manifest.json").read_text())
         scans = manifest["streams"]["lidar"]["counts"]["scans"]
         n_cd = manifest["streams"]["event_camera_0"]["counts"]["cd_events"]
-        rows.append((f"run_decode, mini 8 s bag ({mb:.1f} MB)",
+        rows.append((f"decode, mini 8 s bag ({mb:.1f} MB)",
                      f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB, "
                      f"{scans / r['wall_s']:.0f} scans/s and {n_cd / r['wall_s'] / 1e6:.2f} Mev/s end to end"))
         rows += _micro(mini, args.repeat)

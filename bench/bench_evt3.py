@@ -89,7 +89,7 @@ def _prepare_fixture(path: str) -> dict:
 
 
 def _decode_ours(packets: list[bytes]) -> int:
-    from stages.decode.evt3_decoder import Evt3Decoder
+    from stages.decode.codecs.evt3 import Evt3Decoder
 
     dec = Evt3Decoder(WIDTH, HEIGHT)
     chunks = [dec.feed(pk) for pk in packets]

@@ -16,7 +16,7 @@ import io
 import json
 import os
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -171,13 +171,14 @@ class ShardWriter:
             self._tables[stream] = TableWriter(self.staging / stream, schema, self.rows_per_part)
         return self._tables[stream]
 
-    def write_npz(self, stream: str, name: str, compressed: bool = False, **arrays: np.ndarray) -> None:
+    def write_npz(self, stream: str, name: str, compressed: bool = False, **arrays: np.ndarray | np.generic) -> None:
         """Write one NPZ shard `<stream>/<name>.npz` (deflate members when `compressed`; deterministic bytes)."""
         rec = self._stream(stream, "npz")
         directory = self.staging / stream
         directory.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
-        (np.savez_compressed if compressed else np.savez)(buf, **arrays)
+        save: Callable[..., None] = np.savez_compressed if compressed else np.savez
+        save(buf, **arrays)
         _atomic_write_bytes(directory / f"{name}.npz", buf.getvalue())
         rec.files.append(f"{name}.npz")
 

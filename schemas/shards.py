@@ -53,7 +53,7 @@ EVENTS_QUARANTINE_CD = pa.schema(
         ("x", pa.uint16()),
         ("y", pa.uint16()),
         ("p", pa.uint8()),
-        ("reason", pa.uint8()),  # stages.decode.evt3_decoder.REASON_*
+        ("reason", pa.uint8()),  # stages.decode.codecs.evt3.REASON_*
         ("span", pa.int64()),  # row of quarantine/spans, -1 for per-event reasons
         ("packet", pa.int64()),
     ]

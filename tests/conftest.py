@@ -1,4 +1,9 @@
-"""Shared test helpers: the real-data fixture folder (../shared/fixtures relative to the repo root)."""
+"""Shared test helpers: the real-data fixture folder (../shared/fixtures relative to the repo root) and the
+suite-wide simulated recordings (session-scoped: each is simulated once per test run, whoever asks first).
+
+Every test that uses a simulated recording (directly or through a fixture built on one) is marked `slow`
+automatically, so `make test-fast` (`pytest -m "not slow"`) leaves out exactly the tests that need one.
+"""
 
 from pathlib import Path
 
@@ -25,6 +30,7 @@ def _simulate(out: Path, preset: str, duration_s: float, seed: int, faults: tupl
 
 
 MINI_FAULTS_DURATION_S = 8.0  # the shortest drive the trajectory model allows; keeps CI fast
+SYNC_SHORT_S = 20.0
 
 
 @pytest.fixture(scope="session")
@@ -42,7 +48,34 @@ def mini_faults_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def sync_dropped_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 20 s `sync` recording (seed 3) with 2 % of the IMU/GPS messages dropped."""
+    return _simulate(tmp_path_factory.mktemp("sync_dropped") / "run", "sync", SYNC_SHORT_S, 3, ("dropped_messages",))
+
+
+@pytest.fixture(scope="session")
+def sync_truncated_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`sync_dropped_run` again with its final MCAP chunk cut in half (the same messages up to the cut)."""
+    faults = ("dropped_messages", "truncated_final_chunk")
+    return _simulate(tmp_path_factory.mktemp("sync_truncated") / "run", "sync", SYNC_SHORT_S, 3, faults)
+
+
+@pytest.fixture(scope="session")
 def sync_faults_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A simulated `sync` recording (30 s, seed 2) with the sync and message faults."""
     faults = ("spurious_edges", "missed_pps", "dropped_messages")
     return _simulate(tmp_path_factory.mktemp("sync_faults") / "run", "sync", 30.0, 2, faults)
+
+
+def _needs_recording(item: pytest.Item) -> bool:
+    """True when the test uses a simulated recording: a fixture whose name ends in `_run` (or one built on it:
+    decoded/synced variants), or the `simulates` marker for a test that simulates its own."""
+    names = getattr(item, "fixturenames", ())
+    return any(n.endswith(("_run", "_decoded", "_synced")) for n in names) or item.get_closest_marker("simulates")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark every test that needs a simulated recording `slow` (see the module docstring)."""
+    for item in items:
+        if _needs_recording(item):
+            item.add_marker(pytest.mark.slow)

@@ -13,10 +13,10 @@ import numpy as np
 from pipeline.errors import ShardError
 from pipeline.shards import ShardSet, ShardWriter
 from schemas.shards import CLOCK_PULSES
+from schemas.units import NS_PER_S
 from stages.clock_sync.kalman import ClockFit
 from stages.clock_sync.main_clock import MainClock
 
-NS_PER_S = 1_000_000_000
 CLOCK_STREAM = "clock"
 MAX_EXTRAPOLATION_PARAM = "max_extrapolation_s"
 

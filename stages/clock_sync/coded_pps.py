@@ -1,19 +1,24 @@
 """Coded-PPS decode: assign each sensor pulse its main second (int64) or reject it with a reason.
 
-Protocol (``stages.simulate.teensy``): main second ``s`` carries ``k = (s + 1) mod 256`` when that is <= 6,
-so a code gives ``s mod 256`` (k = 1..6 -> 0..5, k = 0 -> 255); the block index ``s // 256`` is not coded.
-Observables: event cameras code k in the pulse width (20 + 10 k ms, plain 10 ms); IMU and FLIR in the interval
-from the first to the second rising edge of a split pulse (30 + 10 k ms, plain pulses have one edge).
+Protocol (``schemas.rig.PpsProtocol``, from the rig bundle; the numbers below are the firmware's defaults):
+main second ``s`` carries ``k = (s + 1) mod block_s`` when that is <= ``max_code`` (256, 6), so a code gives
+``s mod block_s`` (k = 1..6 -> 0..5, k = 0 -> 255); the block index ``s // block_s`` is not coded.
+Observables: event cameras code k in the pulse width (``wide_base + k * wide_step``: 20 + 10 k ms, plain
+``base_pulse``: 10 ms); IMU and FLIR in the interval from the first to the second rising edge of a split pulse
+(``split_rise_base + k * split_rise_step``: 30 + 10 k ms, plain pulses have one edge). Every width and interval
+the decoder classifies against is computed from the protocol; the tolerances are ``config.CodedPpsParams``.
 
 Algorithm (offline, whole stream)
     1. Classify each pulse: code k, no code (plain, or width unknown), or bad code (rejected ``bad_code``).
        For split pulses, an edge 30 + 10 k ms after an earlier edge is that edge's code edge (``code_edge``).
     2. Chain the pulses on the 1 s grid in device time. A pulse joins a chain when it lies within
        ``grid_tol_ns + rate_uncertainty * gap`` of a whole number of (robustly estimated) device seconds after
-       the chain's last member; otherwise it starts a chain. Gaps and missed PPS are bridged (integer steps),
+       the chain's last member; otherwise it starts a chain (a chain whose tolerance would exceed
+       ``max_grid_tol_ns``, or a one- or two-pulse chain quiet for ``stale_short_chain_ns``, takes no more).
+       Gaps and missed PPS are bridged (integer steps),
        pulses off the grid (spurious) end in short chains without codes (``off_grid``), and two pulses on one
        grid slot keep the one nearer the prediction (``duplicate``).
-    3. Realign at every coded run: each run (the coded members within 16 s) votes ``s mod 256`` for its
+    3. Realign at every coded run: each run (coded members within ``run_span_s``) votes ``s mod block_s`` for its
        chain; it counts when at least ``min_votes`` codes agree and beat every other value. Coded members
        that disagree are ``code_mismatch``, and so are the codes of a weak run (< ``realign_votes``) that
        disagrees with the nearest strong run (spurious edges that happen to pair into codes). If two strong
@@ -23,7 +28,7 @@ Algorithm (offline, whole stream)
     4. Block index, per anchored segment in time order: by dead reckoning from the last assigned pulse;
        from ``approx_t_ns`` (coarse main time per pulse, error < 100 s, e.g. the host-clock map of the
        record times) when given (a disagreement with dead reckoning leaves the segment unanchored); else
-       the first segment is block 0 iff its first pulse falls in the first coded run (s <= 5) and
+       the first segment is block 0 iff its first pulse falls in the first coded run (s < max_code) and
        ``assume_first_block`` (the sensor was recording before START, as on the rig). The rest is
        ``unanchored``.
     A pulse is assigned only through an unbroken grid chain to an agreeing coded run, so it is on the right
@@ -39,12 +44,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.rig import PpsProtocol
+from schemas.units import NS_PER_MS, NS_PER_S
+from stages.clock_sync.config import CodedPpsParams
+
 logger = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
-NS_PER_MS = 1_000_000
-BLOCK_S = 256
-MAX_CODE = 6
+DEFAULT_PROTOCOL = PpsProtocol()
+DEFAULT_PARAMS = CodedPpsParams()
 
 CODE_NONE = -1
 CODE_BAD = -2
@@ -68,29 +75,6 @@ STATUS_NAMES = {
     CODE_MISMATCH: "code_mismatch",
 }
 _PENDING = -1
-_RUN_SPAN_S = 16
-_STALE_SHORT_CHAIN_NS = 10 * NS_PER_S
-_MAX_GRID_TOL_NS = 300 * NS_PER_MS
-
-
-@dataclass(frozen=True)
-class DecodeConfig:
-    """Decoder tolerances.
-
-    grid_tol_ns: base tolerance of a pulse against the predicted grid slot (must exceed edge noise).
-    max_skew_ppm: bound on the device rate error before a chain has a rate estimate.
-    rate_tol_ppm: rate uncertainty once estimated (covers drift); gaps widen the tolerance by it.
-    min_votes: agreeing codes needed to anchor a coded run (a full run has 6 or 7).
-    realign_votes: agreeing codes a run needs to overrule a disagreeing run of the same chain.
-    assume_first_block: see the module doc.
-    """
-
-    grid_tol_ns: int = 2 * NS_PER_MS
-    max_skew_ppm: float = 200.0
-    rate_tol_ppm: float = 20.0
-    min_votes: int = 3
-    realign_votes: int = 5
-    assume_first_block: bool = True
 
 
 @dataclass(frozen=True)
@@ -129,31 +113,38 @@ class PulseDecode:
         return np.setdiff1d(np.arange(s[0], s[-1] + 1, dtype=np.int64), s)
 
 
-def code_second_mod(code: np.ndarray) -> np.ndarray:
-    """``s mod 256`` of the second carrying code ``k`` (0..6): (k - 1) mod 256."""
-    return np.mod(np.asarray(code, dtype=np.int64) - 1, BLOCK_S)
+def code_second_mod(code: np.ndarray, protocol: PpsProtocol = DEFAULT_PROTOCOL) -> np.ndarray:
+    """``s mod block_s`` of the second carrying code ``k`` (0..max_code): (k - 1) mod block_s."""
+    return np.mod(np.asarray(code, dtype=np.int64) - 1, protocol.block_s)
 
 
-def classify_widths(width_ns: np.ndarray, tol_ns: int = 2 * NS_PER_MS) -> np.ndarray:
-    """(N,) int8 codes of wide pulses: k for 20 + 10 k ms, -1 for 10 ms or an unknown width (< 0), else -2."""
+def classify_widths(width_ns: np.ndarray, tol_ns: int = DEFAULT_PARAMS.width_tol_ns,
+                    protocol: PpsProtocol = DEFAULT_PROTOCOL) -> np.ndarray:
+    """(N,) int8 codes of wide pulses: k for ``wide_base + k * wide_step`` ms (20 + 10 k), -1 for the plain
+    ``base_pulse`` ms (10) or an unknown width (< 0), else -2 (each within ``tol_ns``)."""
     w = np.asarray(width_ns, dtype=np.int64)
-    k = np.rint((w - 20 * NS_PER_MS) / (10 * NS_PER_MS)).astype(np.int64)
-    coded = (k >= 0) & (k <= MAX_CODE) & (np.abs(w - (20 + 10 * k) * NS_PER_MS) <= tol_ns)
-    plain = (np.abs(w - 10 * NS_PER_MS) <= tol_ns) | (w < 0)
+    base, step = protocol.wide_base_ms * NS_PER_MS, protocol.wide_step_ms * NS_PER_MS
+    k = np.rint((w - base) / step).astype(np.int64)
+    coded = (k >= 0) & (k <= protocol.max_code) & (np.abs(w - (base + step * k)) <= tol_ns)
+    plain = (np.abs(w - protocol.base_pulse_ms * NS_PER_MS) <= tol_ns) | (w < 0)
     return np.where(coded, k, np.where(plain, CODE_NONE, CODE_BAD)).astype(np.int8)
 
 
-def pair_split_edges(edge_t_dev_ns: np.ndarray, tol_ns: int = 3 * NS_PER_MS) -> tuple[np.ndarray, np.ndarray]:
+def pair_split_edges(edge_t_dev_ns: np.ndarray, tol_ns: int = DEFAULT_PARAMS.interval_tol_ns,
+                     protocol: PpsProtocol = DEFAULT_PROTOCOL) -> tuple[np.ndarray, np.ndarray]:
     """Pair split-pulse rising edges (sorted int64 ns).
 
     Returns (code int8, is_code_edge bool): an edge gets code k when a later unpaired edge follows it by
-    30 + 10 k ms (+-tol); that later edge is its code edge. Unpaired edges have code -1.
+    ``split_rise_base + k * split_rise_step`` ms (30 + 10 k, +-tol); that later edge is its code edge. Unpaired
+    edges have code -1.
     """
     t = np.asarray(edge_t_dev_ns, dtype=np.int64)
     code = np.full(t.size, CODE_NONE, dtype=np.int8)
     second_edge = np.zeros(t.size, dtype=bool)
-    lo = 30 * NS_PER_MS - tol_ns
-    hi = (30 + 10 * MAX_CODE) * NS_PER_MS + tol_ns
+    base, step = protocol.split_rise_base_ms * NS_PER_MS, protocol.split_rise_step_ms * NS_PER_MS
+    max_code = protocol.max_code
+    lo = base - tol_ns
+    hi = base + step * max_code + tol_ns
     starts = np.searchsorted(t, t + lo, side="left")
     stops = np.searchsorted(t, t + hi, side="right")
     for i in range(t.size):
@@ -163,8 +154,8 @@ def pair_split_edges(edge_t_dev_ns: np.ndarray, tol_ns: int = 3 * NS_PER_MS) -> 
             if second_edge[j]:
                 continue
             d = int(t[j] - t[i])
-            k = round((d - 30 * NS_PER_MS) / (10 * NS_PER_MS))
-            if 0 <= k <= MAX_CODE and abs(d - (30 + 10 * k) * NS_PER_MS) <= tol_ns:
+            k = round((d - base) / step)
+            if 0 <= k <= max_code and abs(d - (base + step * k)) <= tol_ns:
                 code[i] = k
                 second_edge[j] = True
                 break
@@ -181,17 +172,18 @@ class _Chain:
         self.t = [t]
         self.r = [0]
 
-    def period_and_base(self) -> tuple[float, float, bool]:
-        """(device ns per main second, robust device time of the last slot, has a rate estimate)."""
+    def period_and_base(self, rate_window: int, base_window: int) -> tuple[float, float, bool]:
+        """(device ns per main second, robust device time of the last slot, has a rate estimate): medians over
+        the last `rate_window` members' periods and the last `base_window` members' predictions."""
         n = len(self.t)
         if n == 1:
             return float(NS_PER_S), float(self.t[0]), False
-        t = self.t[-17:]
-        r = self.r[-17:]
+        t = self.t[-rate_window:]
+        r = self.r[-rate_window:]
         periods = sorted((t[i + 1] - t[i]) / (r[i + 1] - r[i]) for i in range(len(t) - 1))
         p = _median(periods)
         r_last = r[-1]
-        base = _median(sorted(t[i] + (r_last - r[i]) * p for i in range(max(0, len(t) - 8), len(t))))
+        base = _median(sorted(t[i] + (r_last - r[i]) * p for i in range(max(0, len(t) - base_window), len(t))))
         return p, base, True
 
 
@@ -200,7 +192,7 @@ def _median(sorted_vals: list[float]) -> float:
     return sorted_vals[m // 2] if m % 2 else 0.5 * (sorted_vals[m // 2 - 1] + sorted_vals[m // 2])
 
 
-def _build_chains(t: np.ndarray, cand: np.ndarray, status: np.ndarray, cfg: DecodeConfig) -> list[_Chain]:
+def _build_chains(t: np.ndarray, cand: np.ndarray, status: np.ndarray, cfg: CodedPpsParams) -> list[_Chain]:
     chains: list[_Chain] = []
     open_chains: list[_Chain] = []
     for i in np.flatnonzero(cand):
@@ -209,10 +201,10 @@ def _build_chains(t: np.ndarray, cand: np.ndarray, status: np.ndarray, cfg: Deco
         still_open = []
         for ch in open_chains:
             gap = ti - ch.t[-1]
-            p, base, rated = ch.period_and_base()
+            p, base, rated = ch.period_and_base(cfg.rate_window, cfg.base_window)
             unc = (cfg.rate_tol_ppm if rated else cfg.max_skew_ppm) * 1e-6
             tol = cfg.grid_tol_ns + unc * gap
-            if tol > _MAX_GRID_TOL_NS or (len(ch.t) <= 2 and gap > _STALE_SHORT_CHAIN_NS):
+            if tol > cfg.max_grid_tol_ns or (len(ch.t) <= 2 and gap > cfg.stale_short_chain_ns):
                 continue
             still_open.append(ch)
             n = round((ti - base) / p)
@@ -249,28 +241,29 @@ class _Segment:
     chain_id: int
     members: np.ndarray  # indices into the pulse arrays
     rel: np.ndarray  # relative seconds within the chain
-    offset: int  # s mod 256 of relative second 0
+    offset: int  # s mod block_s of relative second 0
 
 
 @dataclass(frozen=True)
 class _Run:
     first: int  # relative second of the first agreeing code
     last: int  # relative second of the last agreeing code
-    offset: int  # s mod 256 of relative second 0
+    offset: int  # s mod block_s of relative second 0
     votes: int
     members: np.ndarray  # pulse indices of the agreeing codes
 
 
 def _coded_runs(
-    members: np.ndarray, rel: np.ndarray, code: np.ndarray, status: np.ndarray, cfg: DecodeConfig
+    members: np.ndarray, rel: np.ndarray, code: np.ndarray, status: np.ndarray, cfg: CodedPpsParams,
+    protocol: PpsProtocol,
 ) -> list[_Run]:
     """Coded runs of one chain with >= min_votes agreeing codes; disagreeing codes become mismatches."""
     coded = code[members] >= 0
     if not coded.any():
         return []
     cm, cr = members[coded], rel[coded]
-    votes = np.mod(code_second_mod(code[cm]) - cr, BLOCK_S)
-    bounds = np.flatnonzero(np.diff(cr) > _RUN_SPAN_S) + 1
+    votes = np.mod(code_second_mod(code[cm], protocol) - cr, protocol.block_s)
+    bounds = np.flatnonzero(np.diff(cr) > cfg.run_span_s) + 1
     runs = []
     for sl_m, sl_r, sl_v in zip(
         np.split(cm, bounds), np.split(cr, bounds), np.split(votes, bounds), strict=True
@@ -288,7 +281,7 @@ def _coded_runs(
     return runs
 
 
-def _consistent_runs(runs: list[_Run], status: np.ndarray, cfg: DecodeConfig) -> list[_Run]:
+def _consistent_runs(runs: list[_Run], status: np.ndarray, cfg: CodedPpsParams) -> list[_Run]:
     """Drop weak runs (< realign_votes) that disagree with the nearest strong run, or, without strong runs,
     with each other; their codes become mismatches. Strong runs that disagree are kept (a realignment)."""
     strong = [r for r in runs if r.votes >= cfg.realign_votes]
@@ -307,13 +300,13 @@ def _consistent_runs(runs: list[_Run], status: np.ndarray, cfg: DecodeConfig) ->
 
 
 def _segments(
-    chains: list[_Chain], code: np.ndarray, status: np.ndarray, cfg: DecodeConfig
+    chains: list[_Chain], code: np.ndarray, status: np.ndarray, cfg: CodedPpsParams, protocol: PpsProtocol
 ) -> list[_Segment]:
     segs: list[_Segment] = []
     for cid, ch in enumerate(chains):
         members = np.asarray(ch.idx, dtype=np.int64)
         rel = np.asarray(ch.r, dtype=np.int64)
-        runs = _consistent_runs(_coded_runs(members, rel, code, status, cfg), status, cfg)
+        runs = _consistent_runs(_coded_runs(members, rel, code, status, cfg, protocol), status, cfg)
         if not runs:
             continue
         groups: list[list[_Run]] = [[runs[0]]]
@@ -345,8 +338,10 @@ def _resolve_blocks(
     approx: np.ndarray | None,
     status: np.ndarray,
     second: np.ndarray,
-    cfg: DecodeConfig,
+    cfg: CodedPpsParams,
+    protocol: PpsProtocol,
 ) -> None:
+    block_s = protocol.block_s
     segs = sorted(segs, key=lambda sg: int(t[sg.members[0]]))
     prev: tuple[int, int] | None = None  # (device time, second) of the last assigned pulse
     for n_seg, sg in enumerate(segs):
@@ -355,9 +350,9 @@ def _resolve_blocks(
         if prev is not None:
             # dead reckoning from the last assigned pulse (error << 128 s for any realistic gap)
             est = prev[1] + (int(t[sg.members[0]]) - prev[0]) / NS_PER_S
-            block = int(np.rint((est - int(base[0])) / BLOCK_S))
+            block = int(np.rint((est - int(base[0])) / block_s))
         if approx is not None:
-            cand = np.rint((approx[sg.members] - base * NS_PER_S) / (BLOCK_S * NS_PER_S)).astype(np.int64)
+            cand = np.rint((approx[sg.members] - base * NS_PER_S) / (block_s * NS_PER_S)).astype(np.int64)
             vals, counts = np.unique(cand, return_counts=True)
             from_approx = int(vals[np.argmax(counts)])
             if counts.max() < cand.size:
@@ -376,11 +371,11 @@ def _resolve_blocks(
                 )
                 continue
             block = from_approx
-        elif n_seg == 0 and cfg.assume_first_block and int(base[0]) <= MAX_CODE - 1:
+        elif n_seg == 0 and cfg.assume_first_block and int(base[0]) <= protocol.max_code - 1:
             block = 0
         if block is None:
             continue
-        sec = base + BLOCK_S * block
+        sec = base + block_s * block
         pending = status[sg.members] == _PENDING
         second[sg.members[pending]] = sec[pending]
         status[sg.members[pending]] = OK
@@ -389,10 +384,11 @@ def _resolve_blocks(
             prev = (int(t[sg.members[last]]), int(sec[last]))
 
 
-def _final_checks(t: np.ndarray, code: np.ndarray, status: np.ndarray, second: np.ndarray) -> None:
+def _final_checks(t: np.ndarray, code: np.ndarray, status: np.ndarray, second: np.ndarray,
+                  protocol: PpsProtocol) -> None:
     ok = np.flatnonzero(status == OK)
     coded = ok[code[ok] >= 0]
-    bad = coded[code_second_mod(code[coded]) != np.mod(second[coded], BLOCK_S)]
+    bad = coded[code_second_mod(code[coded], protocol) != np.mod(second[coded], protocol.block_s)]
     status[bad] = CODE_MISMATCH
     ok = np.flatnonzero(status == OK)
     ok = ok[np.argsort(t[ok], kind="stable")]
@@ -407,14 +403,15 @@ def _final_checks(t: np.ndarray, code: np.ndarray, status: np.ndarray, second: n
 
 
 def _assign(
-    t: np.ndarray, code: np.ndarray, status: np.ndarray, approx: np.ndarray | None, cfg: DecodeConfig
+    t: np.ndarray, code: np.ndarray, status: np.ndarray, approx: np.ndarray | None, cfg: CodedPpsParams,
+    protocol: PpsProtocol,
 ) -> PulseDecode:
     """Run steps 2-4 on pulses sorted by time; ``status`` holds pre-rejections (others ``_PENDING``)."""
     second = np.full(t.size, -1, dtype=np.int64)
     cand = status == _PENDING
     chains = _build_chains(t, cand, status, cfg)
-    segs = _segments(chains, code, status, cfg)
-    _resolve_blocks(segs, t, approx, status, second, cfg)
+    segs = _segments(chains, code, status, cfg, protocol)
+    _resolve_blocks(segs, t, approx, status, second, cfg, protocol)
     in_short = np.zeros(t.size, dtype=bool)
     anchored_chain = {sg.chain_id for sg in segs}
     for cid, ch in enumerate(chains):
@@ -423,7 +420,7 @@ def _assign(
     pending = status == _PENDING
     status[pending & in_short] = OFF_GRID
     status[pending & ~in_short] = UNANCHORED
-    _final_checks(t, code, status, second)
+    _final_checks(t, code, status, second, protocol)
     return PulseDecode(t_dev_ns=t, second=second, status=status, code=code)
 
 
@@ -458,18 +455,17 @@ def decode_width_coded(
     rise_t_dev_ns: np.ndarray,
     width_ns: np.ndarray,
     approx_t_ns: np.ndarray | None = None,
-    width_tol_ns: int = 2 * NS_PER_MS,
-    config: DecodeConfig | None = None,
+    params: CodedPpsParams = DEFAULT_PARAMS,
+    protocol: PpsProtocol = DEFAULT_PROTOCOL,
 ) -> PulseDecode:
     """Decode width-coded pulses (event cameras): (N,) int64 rise device ns and width ns (-1 unknown)."""
-    cfg = config or DecodeConfig()
     w = np.asarray(width_ns, dtype=np.int64)
     if w.shape != np.shape(rise_t_dev_ns):
         raise ValueError(f"width_ns has shape {w.shape}, expected {np.shape(rise_t_dev_ns)}")
     order, t, approx = _sorted_inputs(rise_t_dev_ns, approx_t_ns)
-    code = classify_widths(w[order], width_tol_ns)
+    code = classify_widths(w[order], params.width_tol_ns, protocol)
     status = np.where(code == CODE_BAD, BAD_CODE, _PENDING).astype(np.int8)
-    res = _unsort(order, _assign(t, code, status, approx, cfg))
+    res = _unsort(order, _assign(t, code, status, approx, params, protocol))
     _log("width-coded", res)
     return res
 
@@ -477,14 +473,13 @@ def decode_width_coded(
 def decode_split_coded(
     edge_t_dev_ns: np.ndarray,
     approx_t_ns: np.ndarray | None = None,
-    interval_tol_ns: int = 3 * NS_PER_MS,
-    config: DecodeConfig | None = None,
+    params: CodedPpsParams = DEFAULT_PARAMS,
+    protocol: PpsProtocol = DEFAULT_PROTOCOL,
 ) -> PulseDecode:
     """Decode split-pulse rising edges (IMU, FLIR): (N,) int64 device ns of every rising edge."""
-    cfg = config or DecodeConfig()
     order, t, approx = _sorted_inputs(edge_t_dev_ns, approx_t_ns)
-    code, is_code_edge = pair_split_edges(t, interval_tol_ns)
+    code, is_code_edge = pair_split_edges(t, params.interval_tol_ns, protocol)
     status = np.where(is_code_edge, CODE_EDGE, _PENDING).astype(np.int8)
-    res = _unsort(order, _assign(t, code, status, approx, cfg))
+    res = _unsort(order, _assign(t, code, status, approx, params, protocol))
     _log("split-coded", res)
     return res

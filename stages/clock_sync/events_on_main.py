@@ -1,4 +1,4 @@
-"""Event-camera CD events on the main clock: the one API every consumer reads them through.
+"""Event-camera CD events on the main clock (consumers read them through `stages.clock_sync.api`).
 
 `iter_events_on_main(decoded, synced, sensor)` yields record batches of the sensor's clean CD events (decode's
 `<sensor>/cd`: t_us, x, y, p) with `t_ns` (int64 main ns) and `extrapolated` added, in stream order, with
@@ -26,12 +26,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.progress import progress
 from pipeline.shards import ShardSet, open_shards
 from schemas.shards import EVENTS_CD_MAIN
+from schemas.units import NS_PER_US
 from stages.clock_sync.clock_store import main_clock
 from stages.clock_sync.main_clock import MainClock
 
-NS_PER_US = 1_000
 DEFAULT_BATCH_ROWS = 1 << 20
 
 
@@ -60,7 +61,8 @@ def cd_mapping_counts(decoded: ShardSet, sensor: str, clock: MainClock) -> dict[
     t_us statistics reach outside the pulse span (the others are all inside)."""
     lo, hi = clock.span_ns()
     n = n_drop = n_extrap = 0
-    for path in decoded.parquet_files(cd_stream(sensor)):
+    files = decoded.parquet_files(cd_stream(sensor))
+    for path in progress(files, total=len(files), desc=f"clock_sync {cd_stream(sensor)}", unit="part"):
         f = pq.ParquetFile(path)
         j = f.schema_arrow.get_field_index("t_us")
         for g in range(f.metadata.num_row_groups):

@@ -17,6 +17,11 @@ samples beyond that bound raise ``ValueError`` (filter them with ``ClockFit.in_r
 
 Note ``skew`` is the main-clock rate per device second minus one, so the device's own rate error is about
 ``-skew`` (reported as ``skew_ppm_*`` in ``qa``).
+
+Noise parameters are ``schemas.rig.ClockFilterParams`` (the one clock-filter type: measurement std ``r_std_s``,
+``r_var_s2 = r_std_s ** 2``, and ``q_diag``): a sensor's own from rig.yaml (``sync.clock_filter``, the host's
+``host_clock_filter``), else the paper's table ``KF_DEFAULTS`` for its sync kind (``sensor_filter``,
+``host_filter``).
 """
 
 from __future__ import annotations
@@ -28,29 +33,44 @@ from typing import Any
 import numpy as np
 from filterpy.kalman import KalmanFilter, rts_smoother
 
+from schemas.rig import ClockFilterParams, SensorSpec
+from schemas.units import NS_PER_S
+
 logger = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
 DEFAULT_MAX_EXTRAPOLATION_NS = 10 * NS_PER_S
 
 
-@dataclass(frozen=True)
-class ClockFilterParams:
-    """Measurement variance R (s^2) and process noise per second Q = diag(q_diag) (s^2/s, 1/s)."""
-
-    r_var_s2: float
-    q_diag: tuple[float, float]
-
-
-# The paper's Table (tab:kf-params); "lidar" is not in the paper (the reference fits no Ouster KF): it is
-# set like the event cameras for an optional fit of the whole-second Ouster pulses.
+# The paper's Table (tab:kf-params), measurement std R^(1/2) in s; "lidar" is not in the paper (the reference fits
+# no Ouster KF): it is set like the event cameras for the fit of the whole-second Ouster pulses.
 KF_DEFAULTS: dict[str, ClockFilterParams] = {
-    "imu": ClockFilterParams(1e-3**2, (1e-8, 1e-10)),
-    "flir": ClockFilterParams(5e-3**2, (1e-10, 1e-13)),
-    "event": ClockFilterParams(1e-5**2, (1e-10, 1e-13)),
-    "system": ClockFilterParams(25e-3**2, (1e-6, 1e-9)),
-    "lidar": ClockFilterParams(1e-5**2, (1e-10, 1e-13)),
+    "imu": ClockFilterParams(1e-3, (1e-8, 1e-10)),
+    "flir": ClockFilterParams(5e-3, (1e-10, 1e-13)),
+    "event": ClockFilterParams(1e-5, (1e-10, 1e-13)),
+    "system": ClockFilterParams(25e-3, (1e-6, 1e-9)),
+    "lidar": ClockFilterParams(1e-5, (1e-10, 1e-13)),
 }
+
+# sync.kind in rig.yaml -> the row of the paper's table
+FILTER_KIND = {
+    "event_trigger": "event",
+    "flir_line_status": "flir",
+    "vectornav_syncin": "imu",
+    "ouster_sync_pulse_in": "lidar",
+    "host": "system",
+}
+
+
+def sensor_filter(sensor: SensorSpec) -> ClockFilterParams:
+    """R and Q of a sensor: its rig.yaml `sync.clock_filter`, else the paper's defaults for its sync kind."""
+    if sensor.sync.clock_filter is not None:
+        return sensor.sync.clock_filter
+    return KF_DEFAULTS[FILTER_KIND[sensor.sync.kind]]
+
+
+def host_filter(spec: ClockFilterParams | None) -> ClockFilterParams:
+    """R and Q of the host (bag record) clock: rig.yaml `host_clock_filter`, else the paper's system row."""
+    return spec if spec is not None else KF_DEFAULTS["system"]
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@ gives the same bounded extrapolation as every other sensor.
 Lock. Before the first pulse the timestamps are the free-running oscillator's, which the model cannot map
 (they are off by up to 0.5 s). At the lock the timestamp snaps to the whole second ``T_L = (s_0 + c) s``:
 forward when the oscillator was behind it, backward when ahead. So in stream order, a time is post-lock iff it
-is >= T_L and it comes after the last backward jump (> `LOCK_JUMP_NS`) that lands in ``[T_L, T_L + 1 s)``.
-A snap smaller than `LOCK_JUMP_NS` is not seen; it costs at most that much error on the few columns before it.
+is >= T_L and it comes after the last backward jump (> `lock_jump_ns`, params `lidar_lock_jump_ns`) that lands
+in ``[T_L, T_L + 1 s)``. A snap smaller than that is not seen; it costs at most that much error on the few columns
+before it.
 
 Output under `<lidar>/`: `scans/scan_<NNNNNN>.npz` (same names as the decoded scans) with `t_ns` (W,) int64
 main time per column (-1: missing column, before the lock, or beyond the extrapolation bound) and
@@ -26,24 +27,26 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from pipeline.progress import progress
 from pipeline.shards import ShardSet, ShardWriter
 from schemas.shards import LIDAR_SCAN_INDEX_MAIN
+from schemas.units import NS_PER_S
+from stages.clock_sync.config import ClockSyncParams
 from stages.clock_sync.main_clock import UNMAPPED_NS, MainClock
 from stages.clock_sync.table_sync import TableRule, int_column, sync_table
 
-NS_PER_S = 1_000_000_000
-LOCK_JUMP_NS = 500_000
+LOCK_JUMP_NS = ClockSyncParams().lidar_lock_jump_ns  # the default of `lock_jump_ns`
 VALID_COLUMN = 1
 
 
-def lock_start(t_dev_ns: np.ndarray, valid: np.ndarray, lock_dev_ns: int) -> int:
+def lock_start(t_dev_ns: np.ndarray, valid: np.ndarray, lock_dev_ns: int, lock_jump_ns: int = LOCK_JUMP_NS) -> int:
     """Index (into the stream-ordered (N,) arrays) of the first sample that may be post-lock (see module doc)."""
     idx = np.flatnonzero(valid)
     t = np.asarray(t_dev_ns, dtype=np.int64)[idx]
     if t.size < 2:
         return 0
     land = t[1:]
-    jump = (np.diff(t) < -LOCK_JUMP_NS) & (land >= lock_dev_ns) & (land < lock_dev_ns + NS_PER_S)
+    jump = (np.diff(t) < -lock_jump_ns) & (land >= lock_dev_ns) & (land < lock_dev_ns + NS_PER_S)
     hits = np.flatnonzero(jump)
     return int(idx[hits[-1] + 1]) if hits.size else 0
 
@@ -75,7 +78,8 @@ def _scan_columns(src: ShardSet, stream: str, scan: int) -> tuple[np.ndarray, np
     return t, ((d["status"] & VALID_COLUMN) != 0) & (t > 0)
 
 
-def find_scan_lock(src: ShardSet, stream: str, index: dict[str, np.ndarray], lock_dev_ns: int) -> ScanLock:
+def find_scan_lock(src: ShardSet, stream: str, index: dict[str, np.ndarray], lock_dev_ns: int,
+                   lock_jump_ns: int = LOCK_JUMP_NS) -> ScanLock:
     """The lock position among the scans that may hold columns in ``[T_L, T_L + 1 s)`` (found by the index)."""
     first, last, seq = index["first_t_dev_ns"], index["last_t_dev_ns"], index["scan"]
     cand = np.flatnonzero((first >= 0) & (first < lock_dev_ns + NS_PER_S) & (last >= lock_dev_ns - NS_PER_S))
@@ -87,22 +91,24 @@ def find_scan_lock(src: ShardSet, stream: str, index: dict[str, np.ndarray], loc
         times.append(t)
         valids.append(v)
         owner.append(np.stack([np.full(t.size, seq[i]), np.arange(t.size)], axis=1))
-    k = lock_start(np.concatenate(times), np.concatenate(valids), lock_dev_ns)
+    k = lock_start(np.concatenate(times), np.concatenate(valids), lock_dev_ns, lock_jump_ns)
     if k == 0:  # no snap back: the threshold T_L alone separates the pre-lock columns
         return ScanLock(0, 0)
     pos = np.concatenate(owner)[k]
     return ScanLock(int(pos[0]), int(pos[1]))
 
 
-def sync_scans(src: ShardSet, stream: str, out: ShardWriter, clock: MainClock, lock_dev_ns: int) -> dict[str, Any]:
+def sync_scans(src: ShardSet, stream: str, out: ShardWriter, clock: MainClock, lock_dev_ns: int,
+               lock_jump_ns: int = LOCK_JUMP_NS) -> dict[str, Any]:
     """Per-column main times of every scan and the index with first/last t_ns; returns the manifest info."""
     table = src.read_table(f"{stream}/index")
     index = {name: table.column(name).to_numpy() for name in ("scan", "first_t_dev_ns", "last_t_dev_ns")}
-    lock = find_scan_lock(src, stream, index, lock_dev_ns)
+    lock = find_scan_lock(src, stream, index, lock_dev_ns, lock_jump_ns)
     first_t = np.full(table.num_rows, UNMAPPED_NS, dtype=np.int64)
     last_t = np.full(table.num_rows, UNMAPPED_NS, dtype=np.int64)
     n_valid = n_mapped = n_extrap = n_prelock = 0
-    for row, scan in enumerate(index["scan"].tolist()):
+    scans = index["scan"].tolist()
+    for row, scan in progress(enumerate(scans), total=len(scans), desc=f"clock_sync {stream} scans", unit="scan"):
         t_dev, valid = _scan_columns(src, stream, scan)
         locked = lock.mask(scan, t_dev, valid, lock_dev_ns)
         m = clock.map(t_dev, locked)
@@ -123,10 +129,10 @@ def sync_scans(src: ShardSet, stream: str, out: ShardWriter, clock: MainClock, l
             "lock": {"t_dev_ns": lock_dev_ns, "scan": lock.scan, "column": lock.column}}
 
 
-def imu_rule(src: ShardSet, stream: str, sensor: str, lock_dev_ns: int) -> TableRule:
+def imu_rule(src: ShardSet, stream: str, sensor: str, lock_dev_ns: int, lock_jump_ns: int = LOCK_JUMP_NS) -> TableRule:
     """Rule of the Ouster IMU table: its `t_dev_ns`, post-lock rows only (lock found over the whole table)."""
     t = src.read_table(stream, ["t_dev_ns"]).column("t_dev_ns").to_numpy().astype(np.int64)
-    start = lock_start(t, t > 0, lock_dev_ns)
+    start = lock_start(t, t > 0, lock_dev_ns, lock_jump_ns)
     offset = [0]
 
     def times(batch: pa.RecordBatch) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +144,7 @@ def imu_rule(src: ShardSet, stream: str, sensor: str, lock_dev_ns: int) -> Table
     return TableRule(sensor, "t_dev_ns (pulse-locked model)", times, False)
 
 
-def sync_imu(src: ShardSet, stream: str, out: ShardWriter, sensor: str, clock: MainClock,
-             lock_dev_ns: int) -> dict[str, Any]:
+def sync_imu(src: ShardSet, stream: str, out: ShardWriter, sensor: str, clock: MainClock, lock_dev_ns: int,
+             lock_jump_ns: int = LOCK_JUMP_NS, batch_rows: int = 1 << 20) -> dict[str, Any]:
     """The Ouster IMU table with main times (post-lock rows)."""
-    return sync_table(src, stream, out, imu_rule(src, stream, sensor, lock_dev_ns), clock)
+    return sync_table(src, stream, out, imu_rule(src, stream, sensor, lock_dev_ns, lock_jump_ns), clock, batch_rows)

@@ -12,9 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from schemas.units import NS_PER_S
 from stages.clock_sync.kalman import ClockFit
-
-NS_PER_S = 1_000_000_000
 
 
 @njit(cache=True)

@@ -11,6 +11,9 @@
 Coarse main times (`approx_t_ns`, which let the coded-PPS decoder anchor a stream that starts after the first
 coded run) come from the host clock fit when it exists: event triggers via the packet table (last sensor time of
 a packet -> its record time), FLIR edges via the meta rows' record times, Ouster polls via their answer stamps.
+
+The coded-PPS protocol (`schemas.rig.PpsProtocol`, the rig's `pps`) and the tolerances (`config.ClockSyncParams`:
+`coded_pps`, `pulses`) are passed in by the stage.
 """
 
 from __future__ import annotations
@@ -22,14 +25,16 @@ from typing import Any
 import numpy as np
 
 from pipeline.shards import ShardSet
+from schemas.rig import PpsProtocol
+from schemas.units import NS_PER_S, NS_PER_US
 from stages.clock_sync import coded_pps, pulses
+from stages.clock_sync.config import ClockSyncParams, leading_gap_ns
 from stages.clock_sync.main_clock import MainClock, coarse_main_ns
 
 logger = logging.getLogger(__name__)
 
-NS_PER_US = 1_000
-NS_PER_S = 1_000_000_000
-
+DEFAULT_PARAMS = ClockSyncParams()
+DEFAULT_PROTOCOL = PpsProtocol()
 
 class PulseSourceError(ValueError):
     """A sensor's decoded shards do not give pulses (missing table, no edges, undecidable polarity)."""
@@ -65,13 +70,17 @@ def _from_decode(dec: coded_pps.PulseDecode, info: dict[str, Any]) -> SensorPuls
     return SensorPulses(d, t, dec, info)
 
 
-def event_trigger_pulses(shards: ShardSet, sensor: str, host: MainClock | None) -> SensorPulses:
+def event_trigger_pulses(shards: ShardSet, sensor: str, host: MainClock | None,
+                         protocol: PpsProtocol = DEFAULT_PROTOCOL,
+                         params: ClockSyncParams = DEFAULT_PARAMS) -> SensorPulses:
     """Width-coded pulses of an event camera from its clean trigger table."""
     trig = _table(shards, f"{sensor}/trigger", ["t_us", "edge", "id"])
     if trig["t_us"].size == 0:
         raise PulseSourceError(f"{sensor}: the decoded trigger table is empty; no PPS reached the trigger input")
     try:
-        rise, width = pulses.event_pulses(trig["t_us"], trig["edge"], trig["id"])
+        rise, width = pulses.event_pulses(trig["t_us"], trig["edge"], trig["id"],
+                                          dup_window_us=params.pulses.trigger_dup_window_us,
+                                          max_leading_gap_ns=leading_gap_ns(params.pulses))
     except ValueError as err:
         raise PulseSourceError(f"{sensor}: {err}") from None
     approx = None
@@ -80,11 +89,12 @@ def event_trigger_pulses(shards: ShardSet, sensor: str, host: MainClock | None) 
         has = pk["last_t_us"] >= 0
         if has.sum() >= 2:
             approx = coarse_main_ns(rise, pk["last_t_us"][has] * NS_PER_US, pk["log_time_ns"][has], host)
-    dec = coded_pps.decode_width_coded(rise, width, approx_t_ns=approx)
+    dec = coded_pps.decode_width_coded(rise, width, approx_t_ns=approx, params=params.coded_pps, protocol=protocol)
     return _from_decode(dec, {"trigger_edges": int(trig["t_us"].size), "coarse_times": approx is not None})
 
 
-def flir_pulses(shards: ShardSet, sensor: str, host: MainClock | None) -> SensorPulses:
+def flir_pulses(shards: ShardSet, sensor: str, host: MainClock | None, protocol: PpsProtocol = DEFAULT_PROTOCOL,
+                params: ClockSyncParams = DEFAULT_PARAMS) -> SensorPulses:
     """Split-coded pulses of a FLIR camera from its metadata table (Line2 = bit 2 of line_status)."""
     meta = _table(shards, f"{sensor}/meta", ["camera_time_ns", "exposure_time_us", "line_status", "log_time_ns"])
     cam = meta["camera_time_ns"]
@@ -98,7 +108,7 @@ def flir_pulses(shards: ShardSet, sensor: str, host: MainClock | None) -> Sensor
     approx = None
     if host is not None and edges.size:
         approx = coarse_main_ns(edges, cam - expo.astype(np.int64) * NS_PER_US, log, host)
-    dec = coded_pps.decode_split_coded(edges, approx_t_ns=approx)
+    dec = coded_pps.decode_split_coded(edges, approx_t_ns=approx, params=params.coded_pps, protocol=protocol)
     return _from_decode(dec, {"frames": int(cam.size), "repeated_frames": int(n_repeat),
                               "line2_rises": int(edges.size), "coarse_times": approx is not None})
 
@@ -119,18 +129,21 @@ def vectornav_times(shards: ShardSet, sensor: str) -> VectorNavTimes:
     return VectorNavTimes(t["timestartup_ns"][first], t["timesyncin_ns"][first], t["log_time_ns"][first])
 
 
-def vectornav_pulses(times: VectorNavTimes, sensor: str) -> SensorPulses:
+def vectornav_pulses(times: VectorNavTimes, sensor: str, protocol: PpsProtocol = DEFAULT_PROTOCOL,
+                     params: ClockSyncParams = DEFAULT_PARAMS) -> SensorPulses:
     """Split-coded SyncIn pulses of a VectorNav: exact edge times ``timestartup - timesyncin``."""
-    edges = pulses.imu_edges(times.timestartup_ns, times.timesyncin_ns)
+    edges = pulses.imu_edges(times.timestartup_ns, times.timesyncin_ns, params.pulses.imu_same_edge_tol_ns)
     if edges.size == 0:
         raise PulseSourceError(f"{sensor}: timesyncin never resets; no SyncIn edge reached the VectorNav")
-    dec = coded_pps.decode_split_coded(edges)
+    dec = coded_pps.decode_split_coded(edges, params=params.coded_pps, protocol=protocol)
     return _from_decode(dec, {"samples": int(times.timestartup_ns.size), "syncin_edges": int(edges.size)})
 
 
-def host_pulses(times: VectorNavTimes, imu: SensorPulses) -> SensorPulses:
+def host_pulses(times: VectorNavTimes, imu: SensorPulses, params: ClockSyncParams = DEFAULT_PARAMS) -> SensorPulses:
     """Host (bag record clock) times of the VectorNav's assigned pulses: the latency floor of their samples."""
-    host = pulses.host_edge_times(times.log_time_ns, times.timestartup_ns, times.timesyncin_ns, imu.t_dev_ns)
+    host = pulses.host_edge_times(times.log_time_ns, times.timestartup_ns, times.timesyncin_ns, imu.t_dev_ns,
+                                  window_ns=params.pulses.host_edge_window_ns,
+                                  same_edge_tol_ns=params.pulses.imu_same_edge_tol_ns)
     seen = host >= 0
     info = {"imu_pulses": int(imu.t_dev_ns.size), "unseen": int((~seen).sum())}
     return SensorPulses(host[seen], imu.t_ns[seen], None, info)

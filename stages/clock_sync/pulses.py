@@ -3,8 +3,9 @@
 Event cameras (``event_pulses``)
     External-trigger events (t µs, edge 0/1, channel id). The SilkyEvCam trigger input is inverted relative
     to the Teensy line (the reference pipeline treats ``edge == 0`` as the leading edge), so the leading edge
-    value is decided from the data: pulses are 10..80 ms wide and 1 s apart, so the gap from a leading edge
-    to the next opposite edge is short (< 0.1 s) and from a trailing edge long. The real fixture bag
+    value is decided from the data: pulses are at most the protocol's widest pulse (80 ms) wide and 1 s apart,
+    so the gap from a leading edge to the next opposite edge is short (< ``max_leading_gap_ns``, half a second
+    unless set, ``config.leading_gap_ns``) and from a trailing edge long. The real fixture bag
     (event_camera_codecs ``test_data_evt3_trigger``) shows edge 0 followed by edge 1 after 2 ms: edge 0 leads.
 
 FLIR (``flir_edges``)
@@ -38,12 +39,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.units import NS_PER_S, NS_PER_US
+from stages.clock_sync.config import PulseParams, leading_gap_ns
+
 logger = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
-NS_PER_US = 1_000
-FLIR_LINE2_BIT = 2
-MAX_LEADING_GAP_NS = 100_000_000
+DEFAULTS = PulseParams()
+FLIR_LINE2_BIT = 2  # the rig's wiring: RGB_1HZ is the FLIR's Line2
 
 
 def _check_same_length(**arrays: np.ndarray) -> int:
@@ -53,8 +55,10 @@ def _check_same_length(**arrays: np.ndarray) -> int:
     return next(iter(sizes.values()))
 
 
-def detect_leading_edge(t_us: np.ndarray, edge: np.ndarray) -> int:
-    """Edge value (0 or 1) that starts a pulse: the one followed by a short gap to the next opposite edge.
+def detect_leading_edge(t_us: np.ndarray, edge: np.ndarray,
+                        max_leading_gap_ns: int = leading_gap_ns(DEFAULTS)) -> int:
+    """Edge value (0 or 1) that starts a pulse: the one followed by a short gap (median < `max_leading_gap_ns`)
+    to the next opposite edge.
 
     Raises ValueError when the data cannot tell (fewer than one pair, or both gaps long/short).
     """
@@ -65,8 +69,8 @@ def detect_leading_edge(t_us: np.ndarray, edge: np.ndarray) -> int:
     for i in change:
         gaps[int(e[i])].append(int(t[i + 1] - t[i]) * NS_PER_US)
     med = {v: (float(np.median(g)) if g else None) for v, g in gaps.items()}
-    short = [v for v, m in med.items() if m is not None and m < MAX_LEADING_GAP_NS]
-    long_ = [v for v, m in med.items() if m is None or m >= MAX_LEADING_GAP_NS]
+    short = [v for v, m in med.items() if m is not None and m < max_leading_gap_ns]
+    long_ = [v for v, m in med.items() if m is None or m >= max_leading_gap_ns]
     if len(short) != 1 or len(long_) != 1:
         raise ValueError(
             f"cannot decide the trigger leading edge from median gaps {med} ns (edge -> next opposite edge); "
@@ -81,14 +85,15 @@ def event_pulses(
     trig_id: np.ndarray,
     channel: int | None = None,
     leading_edge: int | None = None,
-    dup_window_us: int = 1_000,
+    dup_window_us: int = DEFAULTS.trigger_dup_window_us,
+    max_leading_gap_ns: int = leading_gap_ns(DEFAULTS),
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pair event-camera trigger edges into pulses.
 
     trig_t_us: (N,) int64 µs sensor time; trig_edge: (N,) 0/1; trig_id: (N,) channel ids. channel: which id
     carries the PPS (default: the only id, or the most frequent one). leading_edge: edge value of the pulse
-    start (default: ``detect_leading_edge``). An edge repeating the previous edge's value within
-    ``dup_window_us`` is a duplicate report and dropped. Returns (rise_t_dev_ns int64, width_ns int64) per
+    start (default: ``detect_leading_edge`` with ``max_leading_gap_ns``). An edge repeating the previous edge's
+    value within ``dup_window_us`` is a duplicate report and dropped. Returns (rise_t_dev_ns int64, width_ns int64) per
     leading edge, width -1 when the next edge is not a trailing edge (it was lost).
     """
     _check_same_length(trig_t_us=trig_t_us, trig_edge=trig_edge, trig_id=trig_id)
@@ -111,7 +116,7 @@ def event_pulses(
     if n_dup:
         logger.info("dropped %d repeated trigger edges on channel %d", n_dup, channel)
     t, e = t[keep], e[keep]
-    lead = detect_leading_edge(t, e) if leading_edge is None else int(leading_edge)
+    lead = detect_leading_edge(t, e, max_leading_gap_ns) if leading_edge is None else int(leading_edge)
     if lead not in (0, 1):
         raise ValueError(f"leading_edge={leading_edge} must be 0 or 1")
     starts = np.flatnonzero(e == lead)
@@ -150,7 +155,7 @@ def _imu_edge_values(timestartup_ns: np.ndarray, timesyncin_ns: np.ndarray) -> n
 
 
 def imu_edges(
-    timestartup_ns: np.ndarray, timesyncin_ns: np.ndarray, same_edge_tol_ns: int = 100_000
+    timestartup_ns: np.ndarray, timesyncin_ns: np.ndarray, same_edge_tol_ns: int = DEFAULTS.imu_same_edge_tol_ns
 ) -> np.ndarray:
     """(M,) int64 device ns (VectorNav timestartup clock) of SyncIn edges: ``timestartup - timesyncin``.
 
@@ -173,8 +178,8 @@ def host_edge_times(
     timestartup_ns: np.ndarray,
     timesyncin_ns: np.ndarray,
     edge_t_dev_ns: np.ndarray,
-    window_ns: int = 100_000_000,
-    same_edge_tol_ns: int = 100_000,
+    window_ns: int = DEFAULTS.host_edge_window_ns,
+    same_edge_tol_ns: int = DEFAULTS.imu_same_edge_tol_ns,
 ) -> np.ndarray:
     """(M,) int64 host-clock ns of each IMU edge in ``edge_t_dev_ns`` (from ``imu_edges``), -1 if unseen.
 

@@ -8,9 +8,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from schemas.units import NS_PER_S
 from stages.clock_sync.kalman import ClockFit
-
-NS_PER_S = 1_000_000_000
 
 
 def write_qa_figure(path: Path, sensor: str, fit: ClockFit, gate_sigma: float, summary: str,

@@ -8,7 +8,8 @@ statuses `bad_code`, `off_grid`, `duplicate`, `unanchored`, `conflict`, `code_mi
 `missed_seconds` (seconds inside the assigned span without a pulse) and their count, the first/last
 assigned second, `drift_ppm` (device minus main rate over the span), skew range (ppm), `innovation_rms_ns`
 (forward pass, used pulses), `residual_rms_ns` / `residual_max_abs_ns` (pulse main time minus the smoothed
-map), the extraction facts (`extraction`), and the QA figure. A sensor that could not be synced has
+map), the extraction facts (`extraction`), the QA figure, and with simulator truth the clock's `accuracy`
+(`accuracy.clock_accuracy`). A sensor that could not be synced has
 `status` "error" and `error` (what failed and how to fix it) instead.
 """
 
@@ -18,17 +19,18 @@ from typing import Any
 
 import numpy as np
 
+from schemas.rig import ClockFilterParams
+from schemas.units import NS_PER_S
 from stages.clock_sync import coded_pps
-from stages.clock_sync.kalman import ClockFilterParams, ClockFit
+from stages.clock_sync.kalman import ClockFit
 from stages.clock_sync.pulse_sources import SensorPulses
 
-NS_PER_S = 1_000_000_000
 NOT_REJECTIONS = (coded_pps.OK, coded_pps.CODE_EDGE)
 
 
 def filter_entry(params: ClockFilterParams) -> dict[str, Any]:
     """The Kalman noise as written in rig.yaml: measurement std (s) and per-second process variances."""
-    return {"r_std_s": float(np.sqrt(params.r_var_s2)), "q_diag": list(params.q_diag)}
+    return {"r_std_s": float(params.r_std_s), "q_diag": [float(q) for q in params.q_diag]}
 
 
 def sensor_entry(kind: str, params: ClockFilterParams, pulses: SensorPulses, fit: ClockFit) -> dict[str, Any]:

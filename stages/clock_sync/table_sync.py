@@ -38,10 +38,10 @@ import pyarrow.parquet as pq
 
 from pipeline.shards import ShardSet, ShardWriter
 from schemas.shards import with_main_time
+from schemas.units import NS_PER_US
 from stages.clock_sync.main_clock import MainClock
 
 HOST = "host"
-NS_PER_US = 1_000
 
 DevTimes = Callable[[pa.RecordBatch], tuple[np.ndarray, np.ndarray]]  # batch -> (t_dev_ns int64, valid bool)
 

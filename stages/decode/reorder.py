@@ -10,6 +10,7 @@ header stamp, ...) and releases the smallest key once the message is older than 
 behind the newest one, or when more than `max_items` are held; `drain` releases the rest. A message that
 arrives after a larger key was already released cannot be put back in place: it is released at once and
 counted as `late`. `reordered` counts messages that arrived after one with a larger key and were put back.
+The stage sets `window_ns` and `max_items` from `DecodeParams` (`reorder_window_ns`, `reorder_max_messages`).
 """
 
 from __future__ import annotations
@@ -17,14 +18,16 @@ from __future__ import annotations
 import heapq
 from typing import Any
 
-DEFAULT_WINDOW_NS = 500_000_000
-DEFAULT_MAX_ITEMS = 4096
+from stages.decode.params import DecodeParams
+
+_DEFAULTS = DecodeParams()
 
 
 class ReorderBuffer:
     """Sensor-order release of (key, record time, item) triples; see the module docstring."""
 
-    def __init__(self, window_ns: int = DEFAULT_WINDOW_NS, max_items: int = DEFAULT_MAX_ITEMS) -> None:
+    def __init__(self, window_ns: int = _DEFAULTS.reorder_window_ns,
+                 max_items: int = _DEFAULTS.reorder_max_messages) -> None:
         self.window_ns = window_ns
         self.max_items = max_items
         self.reordered = 0

@@ -3,8 +3,8 @@
 Input: a rosbag2 directory (mcap or sqlite3), a bare `.mcap`, a ROS 1 `.bag`, or an Ouster `.pcap` (LiDAR
 only; its metadata JSON defaults to the `.json` with the pcap's stem beside it). The bag is read once, over
 every topic of a known type, in record order, and each message is dispatched by topic to its stream writer
-(`stages.decode.plan` says which; the writers are `events_stream`, `lidar_stream`, `video_stream`, `tables`,
-`can_stream`). Output: one shard directory, `<out>/<stream>/...`, and `<out>/_manifest.json` listing every
+(`stages.decode.router` says which, `stages.decode.dispatcher` feeds it; the writers are in
+`stages.decode.writers`). Output: one shard directory, `<out>/<stream>/...`, and `<out>/_manifest.json` listing every
 stream with its type, sensor and role, counts, time range, rate, gaps and skipped messages; `qa` holds the
 input summary (topics, unknown types, truncation, missing rig topics) and `qa.input_damage` the problems found.
 
@@ -17,8 +17,8 @@ Policy on bad input (nothing crashes, nothing disappears silently):
 - a sensor of the rig whose topic is absent from the bag, and a rig topic whose type differs, are warnings;
 - topics of unknown types are listed (`qa.unknown_topics`) and skipped.
 
-Every such problem is a manifest warning and an entry of `qa.input_damage`; `run_decode` returns 0 unless
-`strict` is set and input damage was found (then 1). Errors that leave nothing to decode (no such bag, a rig
+Every such problem is a manifest warning and an entry of `qa.input_damage`; `run` returns 0 unless
+`params.strict` is set and input damage was found (then 1). Errors that leave nothing to decode (no such bag, a rig
 bundle that does not parse, an unreadable pcap) raise `OctoError`.
 """
 
@@ -32,41 +32,53 @@ from typing import Any
 import numpy as np
 
 from pipeline.bags import BagReader
+from pipeline.config import to_jsonable
 from pipeline.errors import BagTruncatedError, ConfigError
+from pipeline.progress import progress
+from pipeline.rig_bundle import RigBundle, load_rig
 from pipeline.shards import ShardWriter
-from schemas.rig import RigBundle, load_rig
-from stages.decode.dispatch import Dispatcher
-from stages.decode.handler import StreamReport
-from stages.decode.lidar_stream import LidarStream
-from stages.decode.ouster import metadata_beside, read_pcap_packets
-from stages.decode.plan import Route, StreamPlanner
+from pipeline.stage_contract import StageInputs
+from stages.decode import STAGE
+from stages.decode.codecs.ouster_pcap import metadata_beside, read_pcap_packets
+from stages.decode.dispatcher import Dispatcher
+from stages.decode.params import DecodeParams
+from stages.decode.router import Route, TopicRouter
+from stages.decode.writers.lidar import LidarStream
+from stages.decode.writers.protocol import StreamReport
 
 log = logging.getLogger(__name__)
 
-STAGE = "decode"
-DEFAULT_VIDEO_RATE_HZ = 100  # MP4 time base without a rig: the rig's camera trigger rate
 METADATA_MSGTYPE = "std_msgs/msg/String"  # ouster-ros publishes the sensor metadata JSON as a String
 
 
-def run_decode(bag: Path, out: Path, rig_dir: Path | None, metadata_json: Path | None, strict: bool) -> int:
-    """Decode `bag` (bag or pcap) into the shard directory `out`; returns the exit status (see module docstring).
+def run(params: DecodeParams, inputs: StageInputs, out: Path) -> int:
+    """Decode `inputs["bag"]` (bag or pcap) into the shard directory `out`; returns the exit status (see the
+    module docstring).
 
-    `rig_dir`: rig bundle (stream names, roles, camera sizes, Ouster metadata, DBC). `metadata_json`: Ouster
-    metadata JSON overriding the rig's (and the pcap's neighbour).
+    `inputs["rig"]`: rig bundle directory (stream names, roles, camera sizes, Ouster metadata, DBC), or None.
+    `inputs["metadata"]`: Ouster metadata JSON overriding the rig's (and the pcap's neighbour), or None.
     """
-    bag, out = Path(bag), Path(out)
-    rig = load_rig(rig_dir) if rig_dir is not None else None
-    if metadata_json is not None and not Path(metadata_json).is_file():
-        raise ConfigError(f"--metadata-json {metadata_json}: no such file; pass the Ouster sensor's metadata JSON")
-    params = {"bag": str(bag), "rig": None if rig_dir is None else str(rig_dir),
-              "metadata_json": None if metadata_json is None else str(metadata_json), "strict": strict}
-    inputs: dict[str, Path] = {}
+    metadata = inputs.get("metadata")
+    metadata_path = None if metadata is None else Path(metadata)
+    if metadata_path is not None and not metadata_path.is_file():
+        raise ConfigError(f"--metadata {metadata_path}: no such file; pass the Ouster sensor's metadata JSON")
+    STAGE.check_inputs(inputs)  # --bag given, and every path given exists
+    bag_in, rig_dir = inputs["bag"], inputs.get("rig")
+    assert bag_in is not None  # check_inputs refuses a missing required input
+    bag, out = Path(bag_in), Path(out)
+    rig = load_rig(Path(rig_dir)) if rig_dir is not None else None
+    manifest_params = to_jsonable(params) | {
+        "bag": str(bag),
+        "rig": None if rig_dir is None else str(rig_dir),
+        "metadata": None if metadata_path is None else str(metadata_path),
+    }
+    hashed: dict[str, Path] = {}  # the bag itself is fingerprinted by name and size in qa.input, not hashed
     if rig_dir is not None:
-        inputs["rig"] = Path(rig_dir)
-    if metadata_json is not None:
-        inputs["metadata_json"] = Path(metadata_json)
-    with ShardWriter(out, STAGE, params, inputs) as shards:
-        session = _Session(shards, rig, None if metadata_json is None else Path(metadata_json))
+        hashed["rig"] = Path(rig_dir)
+    if metadata_path is not None:
+        hashed["metadata"] = metadata_path
+    with ShardWriter(out, STAGE.name, manifest_params, hashed, rows_per_part=params.rows_per_part) as shards:
+        session = _Session(shards, params, rig, metadata_path)
         if bag.suffix == ".pcap":
             session.decode_pcap(bag)
         else:
@@ -75,7 +87,7 @@ def run_decode(bag: Path, out: Path, rig_dir: Path | None, metadata_json: Path |
         damage = list(session.damage)
     for line in damage:
         log.warning("%s: %s", bag, line)
-    return 1 if strict and damage else 0
+    return 1 if params.strict and damage else 0
 
 
 def _input_summary(path: Path) -> dict[str, Any]:
@@ -89,11 +101,13 @@ def _input_summary(path: Path) -> dict[str, Any]:
 class _Session:
     """One decode run: the pass over the input, then the manifest."""
 
-    def __init__(self, shards: ShardWriter, rig: RigBundle | None, metadata_json: Path | None) -> None:
+    def __init__(self, shards: ShardWriter, params: DecodeParams, rig: RigBundle | None,
+                 metadata_json: Path | None) -> None:
         self.shards = shards
+        self.params = params
         self.rig = rig
         self.metadata_json = metadata_json
-        self.planner = StreamPlanner(rig)
+        self.router = TopicRouter(rig)
         self.damage: list[str] = []
         self.qa: dict[str, Any] = {}
         self.reports: dict[str, StreamReport] = {}
@@ -102,11 +116,11 @@ class _Session:
 
     # -------------------------------------------------------------------------------------------- inputs
     def _video_time_base(self) -> Fraction:
-        hz = self.rig.rig.pps.trigger_hz if self.rig is not None else DEFAULT_VIDEO_RATE_HZ
+        hz = self.rig.rig.pps.trigger_hz if self.rig is not None else self.params.default_video_rate_hz
         return Fraction(1, int(hz))
 
     def _lidar_metadata(self, route: Route, pcap: Path | None = None) -> tuple[str, str] | None:
-        """(JSON text, source) for a LiDAR route: --metadata-json, the rig's file, the pcap's neighbour, the bag."""
+        """(JSON text, source) for a LiDAR route: --metadata, the rig's file, the pcap's neighbour, the bag."""
         if self.metadata_json is not None:
             return self.metadata_json.read_text(), str(self.metadata_json)
         if route.spec is not None and route.spec.metadata and self.rig is not None:
@@ -144,11 +158,13 @@ class _Session:
                 self.qa["input"]["topics"] = {t: {"msgtype": s.msgtype, "messages": s.count}
                                               for t, s in summary.items()}
                 self._read_bag_metadata(bag, topics)
-            dispatcher = Dispatcher(self.shards, self.planner, self.rig, self._lidar_metadata, topics,
+            dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
                                     self._video_time_base())
-            wanted = None if bag.is_salvage else [t for t, m in topics.items() if self.planner.route(t, m)]
+            wanted = None if bag.is_salvage else [t for t, m in topics.items() if self.router.route(t, m)]
+            total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
             try:
-                for msg in bag.messages(wanted, raw=True):
+                for msg in progress(bag.messages(wanted, raw=True), total=total, desc=f"decode {path.name}",
+                                    unit="msg"):
                     dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
             except BagTruncatedError as err:
                 self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
@@ -160,7 +176,7 @@ class _Session:
                     self.shards.warn(f"the bag's definition of {msgtype} differs from ours (the bag's is used): "
                                      + "; ".join(diffs))
         listed = self.qa["input"].get("topics", {})
-        unknown = {t: dict(listed[t]) for t, m in topics.items() if not self.planner.route(t, m)}
+        unknown = {t: dict(listed[t]) for t, m in topics.items() if not self.router.route(t, m)}
         self.qa["unknown_topics"] = dict(sorted((unknown | dispatcher.unknown).items()))
         self._check_rig(dispatcher.topics)
         for line in dispatcher.warnings:
@@ -180,11 +196,13 @@ class _Session:
         route = Route(topic, "ouster/pcap", "lidar_packets", stream, "scans", stream if spec else None, spec)
         found = self._lidar_metadata(route, pcap=path)
         assert found is not None  # metadata_beside raises when there is none
-        lidar = LidarStream(self.shards, stream, found[0], found[1])
+        lidar = LidarStream(self.shards, self.params, stream, found[0], found[1])
         lidar.topic_log(topic, route.msgtype)
         cfg = lidar.decoder.info.config
         ports = [p if p else None for p in (cfg.udp_port_lidar, cfg.udp_port_imu)]
-        for index, (t_ns, _port, payload) in enumerate(read_pcap_packets(path, ports[0], ports[1])):
+        packets = read_pcap_packets(path, ports[0], ports[1], self.params.pcap_fragment_timeout_ns,
+                                    self.params.pcap_max_pending_datagrams)
+        for index, (t_ns, _port, payload) in enumerate(progress(packets, desc=f"decode {path.name}", unit="pkt")):
             lidar.add_packet(topic, index, t_ns, np.frombuffer(payload, dtype=np.uint8))
         self.reports = {stream: lidar.finish()}
         self.routes = {stream: [route]}

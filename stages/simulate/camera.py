@@ -17,7 +17,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from stages.simulate.world import SUN_DIR_WORLD, World, transform_points, value_noise
+from stages.simulate.kernels import transform_points
+from stages.simulate.textures import value_noise
+from stages.simulate.world import SUN_DIR_WORLD, World
 
 AMBIENT = 0.38
 DIFFUSE = 0.62

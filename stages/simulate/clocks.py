@@ -19,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.units import NS_PER_S
+
 logger = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
 MAX_SKEW_PPM = 100.0
 
 
@@ -76,7 +77,31 @@ def interp_knots(x: np.ndarray, xk: np.ndarray, yk: np.ndarray) -> np.ndarray:
     return yk[j] + np.rint((x - xk[j]).astype(np.float64) * slope).astype(np.int64)
 
 
-class DeviceClock:
+class KnotClock:
+    """A clock map given by its knots: (t_dev_ns, t_ns) int64, both increasing, piecewise linear between them and
+    extended beyond the ends (`interp_knots`). The truth clock maps (`truth/clocks/<name>`) are read back as this."""
+
+    def __init__(self, t_dev_ns: np.ndarray, t_ns: np.ndarray) -> None:
+        self._d = np.asarray(t_dev_ns, dtype=np.int64)
+        self._t = np.asarray(t_ns, dtype=np.int64)
+        if self._d.shape != self._t.shape or self._d.size < 2:
+            raise ValueError(f"clock knots need two equal-length arrays of >= 2 values, got {self._d.shape} "
+                             f"and {self._t.shape}")
+
+    def knots(self) -> tuple[np.ndarray, np.ndarray]:
+        """Truth table: (t_dev_ns, t_ns) int64 knot arrays, both increasing."""
+        return self._d.copy(), self._t.copy()
+
+    def to_device(self, t_ns: np.ndarray) -> np.ndarray:
+        """Main-clock int64 ns -> device-clock int64 ns (vectorised)."""
+        return interp_knots(t_ns, self._t, self._d)
+
+    def to_main(self, t_dev_ns: np.ndarray) -> np.ndarray:
+        """Device-clock int64 ns -> main-clock int64 ns (inverse of ``to_device`` within 1 ns)."""
+        return interp_knots(t_dev_ns, self._d, self._t)
+
+
+class DeviceClock(KnotClock):
     """Piecewise-linear device clock over main times ``[t_start_ns, t_end_ns]`` (extended linearly beyond)."""
 
     def __init__(
@@ -112,10 +137,6 @@ class DeviceClock:
         if np.any(np.diff(self._d) <= 0):
             raise ValueError("device clock knots are not increasing; check skew_ppm and knot_step_ns")
 
-    def knots(self) -> tuple[np.ndarray, np.ndarray]:
-        """Truth table: (t_dev_ns, t_ns) int64 knot arrays, both increasing."""
-        return self._d.copy(), self._t.copy()
-
     def skew_ppm(self, t_ns: np.ndarray) -> np.ndarray:
         """(N,) float64 rate error (ppm) of the segment containing each main time."""
         j = np.clip(
@@ -124,14 +145,6 @@ class DeviceClock:
             self._skew_ppm.size - 1,
         )
         return self._skew_ppm[j]
-
-    def to_device(self, t_ns: np.ndarray) -> np.ndarray:
-        """Main-clock int64 ns -> device-clock int64 ns (vectorised)."""
-        return interp_knots(t_ns, self._t, self._d)
-
-    def to_main(self, t_dev_ns: np.ndarray) -> np.ndarray:
-        """Device-clock int64 ns -> main-clock int64 ns (inverse of ``to_device`` within 1 ns)."""
-        return interp_knots(t_dev_ns, self._d, self._t)
 
     def observe_edges(self, t_ns: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Device times (int64 ns) at which the device captures edges at main times ``t_ns``, with jitter."""
@@ -142,7 +155,8 @@ class DeviceClock:
 
 
 class PulseLockedClock:
-    """Ouster timestamp clock in SYNC_PULSE_IN mode, built on a free-running oscillator ``DeviceClock``.
+    """Ouster timestamp clock in SYNC_PULSE_IN mode, built on a free-running oscillator (a ``DeviceClock``, or
+    its truth knots as a ``KnotClock``).
 
     pulse_t_ns: (P,) int64 main times at which the sensor detects the sync pulses (edge + jitter), increasing.
     pulse_second: (P,) int64 main second of each pulse. Before the first pulse the timestamp is the
@@ -150,7 +164,7 @@ class PulseLockedClock:
     ``(pulse_second[j] + second_offset) * 1e9`` (the nearest whole second while skew * gap << 0.5 s).
     """
 
-    def __init__(self, oscillator: DeviceClock, pulse_t_ns: np.ndarray, pulse_second: np.ndarray) -> None:
+    def __init__(self, oscillator: KnotClock, pulse_t_ns: np.ndarray, pulse_second: np.ndarray) -> None:
         self.oscillator = oscillator
         self._p = np.asarray(pulse_t_ns, dtype=np.int64)
         self._s = np.asarray(pulse_second, dtype=np.int64)

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.shards import ShardWriter
+from schemas.rig import PpsProtocol
 from stages.simulate.clocks import DeviceClock, host_record_latency_ns
 from stages.simulate.faults import FaultPlan
 from stages.simulate.presets import Preset
@@ -15,7 +16,6 @@ from stages.simulate.recorder import Recorder
 from stages.simulate.teensy import LineEdges
 from stages.simulate.trajectory import Trajectory
 
-NS_PER_S = 1_000_000_000
 DELIVERY_GAP_NS = 20_000  # messages queued behind a stall reach the recorder this far apart
 
 
@@ -33,6 +33,7 @@ class SimContext:
     recorder: Recorder
     truth: ShardWriter
     faults: FaultPlan
+    protocol: PpsProtocol = field(default_factory=PpsProtocol)
     _rngs: dict[str, np.random.Generator] = field(default_factory=dict)
     _last_record: dict[str, int] = field(default_factory=dict)
 

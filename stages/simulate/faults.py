@@ -3,7 +3,7 @@
 | name | what appears in the bag |
 |---|---|
 | `spurious_edges` | 3 extra 1 ms pulses on each of the EVENT, IMU and RGB_1HZ lines, at random times inside the low gap between two PPS pulses (seconds 7..): event cameras record extra EXT_TRIGGER edges, the VectorNav extra SyncIn resets, the FLIR frames an extra Line2 high |
-| `missed_pps` | main second 8 has no PPS on any pulse line (and second 258, inside the second block's coded run, when the recording is that long); the 100 Hz trigger keeps running |
+| `missed_pps` | main second 8 has no PPS on any pulse line (and second block_s + 2 = 258, inside the second block's coded run, when the recording is that long); the 100 Hz trigger keeps running |
 | `lidar_packet_loss` | 24 consecutive `/lidar_packets` messages are not recorded, starting mid-recording inside a scan (that scan is incomplete) |
 | `dropped_messages` | 2 % of `/vectornav/imu` and of `/ublox_gps_node/fix` messages, chosen at random, are not recorded |
 | `evt3_time_high_corruption` | on the first event camera, every TIME_HIGH word in a 0.5 s span from mid-recording carries a wrong value (the cold-camera failure in the paper); the CD events in that span are mis-timed for any decoder that trusts them |
@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import ConfigError
+from schemas.units import NS_PER_S
 
 FAULT_NAMES = (
     "spurious_edges",
@@ -30,12 +31,12 @@ FAULT_NAMES = (
     "truncated_final_chunk",
 )
 SPURIOUS_LINES = ("EVENT", "IMU", "RGB_1HZ")
-MISSED_SECONDS = (8, 258)
+MISSED_SECOND = 8  # in the first block, after its coded run
+MISSED_AFTER_WRAP_S = 2  # and this many seconds into the second block (inside its coded run)
 LIDAR_LOSS_PACKETS = 24
 DROP_FRACTION = 0.02
 DROP_TOPICS = ("/vectornav/imu", "/ublox_gps_node/fix")
 CORRUPT_SPAN_NS = 500_000_000
-NS_PER_S = 1_000_000_000
 
 
 def parse_faults(text: str | None) -> tuple[str, ...]:
@@ -65,12 +66,12 @@ class FaultPlan:
         """Middle of the recording (main ns)."""
         return (self.t_start_ns + self.t_end_ns) // 2
 
-    def missed_seconds(self) -> list[int]:
-        """Main seconds whose PPS never comes."""
+    def missed_seconds(self, block_s: int = 256) -> list[int]:
+        """Main seconds whose PPS never comes (`block_s`: the coded-PPS block length, `PpsProtocol.block_s`)."""
         if "missed_pps" not in self:
             return []
         last_s = self.t_end_ns // NS_PER_S - 1
-        seconds = [s for s in MISSED_SECONDS if s <= last_s]
+        seconds = [s for s in (MISSED_SECOND, block_s + MISSED_AFTER_WRAP_S) if s <= last_s]
         self.applied["missed_pps"] = {"seconds": seconds}
         return seconds
 

@@ -17,7 +17,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from stages.simulate.world import CLASS_ID, SUN_DIR_WORLD, World, dot_rows
+from schemas.units import NS_PER_S
+from stages.simulate.kernels import dot_rows
+from stages.simulate.mesh import CLASS_ID
+from stages.simulate.world import SUN_DIR_WORLD, World
 
 if TYPE_CHECKING:
     from ouster.sdk import core
@@ -109,7 +112,7 @@ def ouster_metadata_json(rows: int = 64, cols: int = 1024, rate_hz: int = 10, se
 def column_times_ns(frame_start_ns: int, info: core.SensorInfo) -> np.ndarray:
     """(W,) int64 firing time of each column of a frame that starts at frame_start_ns (evenly spaced)."""
     w = info.format.columns_per_frame
-    period_ns = 1_000_000_000 // info.format.fps
+    period_ns = NS_PER_S // info.format.fps
     return np.int64(frame_start_ns) + (np.arange(w, dtype=np.int64) * period_ns) // w
 
 

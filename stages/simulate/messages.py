@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys.store import Typestore
 
-NS_PER_S = 1_000_000_000
+from schemas.units import NS_PER_S
 
 
 class MessageFactory:

@@ -1,5 +1,6 @@
 """Write the simulated rig's bundle (`rig/`): rig.yaml, the Ouster metadata JSON, the DBC, camera calibrations.
 
+The PPS protocol (`pps`) is the one the simulated firmware ran (`SimContext.protocol`, all fields written).
 Clock-filter parameters are the paper's table (appendix, "Per-sensor Kalman filter noise parameters"); the
 Ouster has none (its clock is pulse-locked, see `stages.clock_sync.pulses`). The IMU frame is the body frame
 (`body_T_sensor` = identity; the IMU model in `stages.simulate.imu` assumes it).
@@ -8,6 +9,7 @@ Ouster has none (its clock is pulse-locked, see `stages.clock_sync.pulses`). The
 from __future__ import annotations
 
 import shutil
+from dataclasses import asdict
 
 import numpy as np
 import yaml
@@ -68,7 +70,8 @@ def rig_yaml(ctx: SimContext, cameras: dict[str, CameraGeometry]) -> dict:
             "body_T_sensor": _pose(cameras[spec.name].body_T_cam),
             "sync": {"kind": "event_trigger", "line": "EVENT", "clock_filter": FILTERS["event_trigger"]},
         }
-    return {"name": f"octosense-sim-{preset.name}", "sensors": sensors, "pps": {}, "host_clock_filter": HOST_FILTER}
+    return {"name": f"octosense-sim-{preset.name}", "sensors": sensors, "pps": asdict(ctx.protocol),
+            "host_clock_filter": HOST_FILTER}
 
 
 def write_rig_bundle(shards: ShardWriter, ctx: SimContext, ouster_metadata_json: str, scene: Scene | None) -> None:

@@ -1,4 +1,4 @@
-"""`octo simulate`: write a rig recording (ROS 2 MCAP bag), its rig bundle and its truth into one directory.
+"""`octo simulate` (`run`): write a rig recording (ROS 2 MCAP bag), its rig bundle and its truth into one directory.
 
 Output (one atomic shard directory, `_manifest.json` last):
 - `bag/`   rosbag2 directory (metadata.yaml + zstd-chunked .mcap) with the rig's topics and message types;
@@ -6,7 +6,12 @@ Output (one atomic shard directory, `_manifest.json` last):
 - `truth/` trajectory, clock maps, pulses, per-sensor truth tables and arrays; `truth/README.md` describes them.
 
 The recording is generated in windows of `preset.chunk_s` main-clock seconds, so memory is bounded whatever the
-duration; messages are written in record-time order (`Recorder`).
+duration; messages are written in record-time order (`Recorder`). The Teensy firmware model runs the coded-PPS
+protocol given to `simulate` (`schemas.rig.PpsProtocol`, default the firmware's), and `rig/rig.yaml` records it.
+
+`run(params, inputs, out)` is the stage entry point (`pipeline.stage_contract`): bad parameters (unknown preset
+or fault, a duration too short for the drive or for a fault) are `ConfigError`s naming the field, raised before
+anything is written. `simulate(preset, seed, faults, out_dir)` is the simulator itself.
 """
 
 from __future__ import annotations
@@ -20,14 +25,20 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.bags import BagWriter
+from pipeline.errors import ConfigError
+from pipeline.progress import progress
 from pipeline.shards import ShardWriter
+from pipeline.stage_contract import StageInputs
 from schemas.messages import rig_typestore
+from schemas.rig import PpsProtocol
+from schemas.units import NS_PER_S
 from stages.simulate import truth as truth_files
 from stages.simulate.clocks import DEFAULT_CLOCKS, ClockParams, DeviceClock
 from stages.simulate.context import SimContext
-from stages.simulate.faults import FaultPlan
+from stages.simulate.faults import FaultPlan, parse_faults
 from stages.simulate.messages import MessageFactory
-from stages.simulate.presets import Preset
+from stages.simulate.params import SimulateParams
+from stages.simulate.presets import PRESETS, Preset, get_preset
 from stages.simulate.recorder import Recorder
 from stages.simulate.rig_bundle import write_rig_bundle
 from stages.simulate.scene import Scene
@@ -36,11 +47,10 @@ from stages.simulate.sensors.flir import FlirPublisher
 from stages.simulate.sensors.gnss_can import CanPublisher, GnssPublisher
 from stages.simulate.sensors.ouster import OusterPublisher
 from stages.simulate.sensors.vectornav import VectorNavPublisher
-from stages.simulate.teensy import teensy_edges
+from stages.simulate.teensy import DEFAULT_PROTOCOL, check_protocol, teensy_edges
 from stages.simulate.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
-NS_PER_S = 1_000_000_000
 EVENT_SENSOR_TIME_AT_START_NS = 10_000_000_000  # the event cameras started streaming ~10 s before recording
 FLUSH_LAG_NS = 500_000_000  # > the largest host latency: messages older than this are final
 
@@ -75,21 +85,63 @@ def _truncate_last_chunk(mcap_path: Path) -> dict[str, int]:
             "lost_from_log_time_ns": last.message_start_time}
 
 
-def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path) -> dict[str, int]:
-    """Run the simulator; returns the per-topic message counts written to the bag."""
+def resolve_params(params: SimulateParams) -> tuple[Preset, tuple[str, ...]]:
+    """The preset (with the duration) and fault names of `params`; ConfigError naming the field when invalid."""
+    where = "simulate"
+    if params.preset not in PRESETS:
+        raise ConfigError(f"{where}: preset {params.preset!r} is not one of {sorted(PRESETS)}")
+    if isinstance(params.seed, bool) or not isinstance(params.seed, int) or params.seed < 0:
+        raise ConfigError(f"{where}: seed {params.seed!r} must be an integer >= 0")
+    if params.duration_s is not None and not np.isfinite(params.duration_s):
+        raise ConfigError(f"{where}: duration_s {params.duration_s!r} (--duration) must be a finite number of seconds")
+    try:
+        preset = get_preset(params.preset, params.duration_s)
+    except ValueError as err:
+        raise ConfigError(f"{where}: {err}") from None
+    try:
+        faults = parse_faults(params.faults)
+    except ValueError as err:
+        raise ConfigError(f"{where}: faults {params.faults!r}: {err}") from None
+    return preset, faults
+
+
+def run(params: SimulateParams, inputs: StageInputs, out: Path) -> int:
+    """The stage entry point: simulate `params` into `out` (no inputs); 0 on success.
+
+    Raises ConfigError (before writing anything) for an unknown preset or fault, a duration too short for the
+    drive model, or faults that do not fit the recording.
+    """
+    preset, faults = resolve_params(params)
+    counts = simulate(preset, params.seed, faults, Path(out))
+    log.info("wrote %s: %d messages on %d topics", out, sum(counts.values()), len(counts))
+    return 0
+
+
+def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path,
+             protocol: PpsProtocol = DEFAULT_PROTOCOL) -> dict[str, int]:
+    """Run the simulator; returns the per-topic message counts written to the bag.
+
+    protocol: the coded-PPS protocol the Teensy model runs and `rig.yaml` records (default `PpsProtocol()`,
+    the firmware's); one the firmware could not emit is a ConfigError.
+    """
+    try:
+        check_protocol(protocol)
+    except ValueError as err:
+        raise ConfigError(f"simulate: {err}") from None
     t_start_ns = int(round(preset.start_main_s * NS_PER_S))
     t_end_ns = t_start_ns + int(round(preset.duration_s * NS_PER_S))
     plan = FaultPlan(faults, t_start_ns, t_end_ns, np.random.default_rng([seed, 99]))
-    edges = teensy_edges(t_start_ns, t_end_ns, missed_seconds=plan.missed_seconds(),
-                         spurious_edges_ns=plan.spurious_rises_ns())
+    edges = teensy_edges(t_start_ns, t_end_ns, missed_seconds=plan.missed_seconds(protocol.block_s),
+                         spurious_edges_ns=plan.spurious_rises_ns(), protocol=protocol)
     trajectory = Trajectory(seed, preset.duration_s, t0_ns=t_start_ns)
     clocks = _clocks(preset, seed, t_start_ns, t_end_ns)
     store = rig_typestore()
-    params = {"preset": asdict(preset), "seed": seed, "faults": list(faults)}
+    params = {"preset": asdict(preset), "seed": seed, "faults": list(faults), "pps": asdict(protocol)}
     with ShardWriter(out_dir, "simulate", params) as shards:
         with BagWriter(shards.path / "bag", store) as bag:
             recorder = Recorder(bag)
-            ctx = SimContext(preset, seed, t_start_ns, t_end_ns, trajectory, edges, clocks, recorder, shards, plan)
+            ctx = SimContext(preset, seed, t_start_ns, t_end_ns, trajectory, edges, clocks, recorder, shards, plan,
+                             protocol)
             msgs = MessageFactory(store)
             scene = Scene.build(ctx) if preset.render else None
             publishers: list = [VectorNavPublisher(ctx, msgs)]
@@ -102,7 +154,8 @@ def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path) 
             ouster = OusterPublisher(ctx, msgs, scene)
             publishers += [ouster, GnssPublisher(ctx, msgs), CanPublisher(ctx, msgs)]
             chunk_ns = int(round(preset.chunk_s * NS_PER_S))
-            for t0 in range(t_start_ns, t_end_ns, chunk_ns):
+            chunks = range(t_start_ns, t_end_ns, chunk_ns)
+            for t0 in progress(chunks, total=len(chunks), desc=f"simulate {preset.name}", unit="chunk"):
                 t1 = min(t0 + chunk_ns, t_end_ns)
                 for pub in publishers:
                     pub.publish(t0, t1)

@@ -16,9 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from schemas.units import NS_PER_S
+
 log = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
 _KNOT_DT_S = 0.01
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
 # Suspension gains: rad of pitch per m/s^2 of longitudinal acceleration, rad of roll per m/s^2 lateral.

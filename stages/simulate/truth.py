@@ -10,6 +10,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.shards import ShardWriter
+from schemas.units import NS_PER_MS, NS_PER_S
 from stages.simulate.context import SimContext
 
 TRAJECTORY_RATE_HZ = 1000.0
@@ -54,7 +55,7 @@ def write_truth(shards: ShardWriter, ctx: SimContext, scene: object | None) -> N
     """Write the run-wide truth (trajectory, clock maps, pulses, README)."""
     traj = ctx.trajectory
     table = shards.table("truth/trajectory", TRAJECTORY)
-    step, chunk = 1_000_000, 2_000_000_000  # 1 kHz, in 2 s chunks (trajectory cost is samples x ramps)
+    step, chunk = NS_PER_MS, 2 * NS_PER_S  # 1 kHz, in 2 s chunks (trajectory cost is samples x ramps)
     for t0 in range(ctx.t_start_ns, ctx.t_end_ns + 1, chunk):
         t_ns = np.arange(t0, min(t0 + chunk, ctx.t_end_ns + 1), step, dtype=np.int64)
         pose = traj.world_T_body(t_ns)

@@ -11,8 +11,8 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from app.cli import octo
 from pipeline.bags import BagReader, BagWriter
-from pipeline.cli import octo
 from pipeline.errors import BagError, BagTruncatedError
 from schemas.messages import CUSTOM_TYPES, rig_typestore
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+from schemas.units import NS_PER_S
 from stages.simulate.context import SimContext
 from stages.simulate.events import EventSimulator, log_intensity
 from stages.simulate.evt3_encoder import (
@@ -53,7 +54,7 @@ class EventCameraPublisher:
         self.topic = f"/{spec.name}/events"
         ctx.recorder.bag.add_topic(self.topic, "event_camera_msgs/msg/EventPacket")
         self.esim = EventSimulator(spec.width, spec.height, ctx.rng(f"{spec.name}/esim")) if render else None
-        self.render_period_ns = int(round(1e9 / ctx.preset.event_render_hz)) if render else 0
+        self.render_period_ns = int(round(NS_PER_S / ctx.preset.event_render_hz)) if render else 0
         self.next_render_ns = ctx.t_start_ns
         self.triggers_from_ns = ctx.t_start_ns
         self.seq = 0

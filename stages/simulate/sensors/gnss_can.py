@@ -17,6 +17,7 @@ import cantools
 import numpy as np
 import pyarrow as pa
 
+from schemas.units import NS_PER_S
 from stages.simulate.context import SimContext
 from stages.simulate.gnss import STATUS_GBAS_FIX, simulate_fixes
 from stages.simulate.messages import MessageFactory
@@ -80,8 +81,8 @@ def vehicle_signals(ctx: SimContext, t_ns: np.ndarray) -> dict[str, np.ndarray]:
     wheel_rad = np.arctan(WHEELBASE_M * yaw_rate / np.maximum(v, 0.5))
     steer_deg = np.degrees(wheel_rad) * STEERING_RATIO
     dt = 0.01
-    steer_next = np.degrees(np.arctan(WHEELBASE_M * traj.yaw_rate_radps(t_ns + int(dt * 1e9))
-                                      / np.maximum(traj.speed_mps(t_ns + int(dt * 1e9)), 0.5))) * STEERING_RATIO
+    steer_next = np.degrees(np.arctan(WHEELBASE_M * traj.yaw_rate_radps(t_ns + int(dt * NS_PER_S))
+                                      / np.maximum(traj.speed_mps(t_ns + int(dt * NS_PER_S)), 0.5))) * STEERING_RATIO
     kph = v * 3.6
     half = yaw_rate * TRACK_M / 2 * 3.6
     return {
@@ -102,10 +103,13 @@ class CanPublisher:
 
     def __init__(self, ctx: SimContext, msgs: MessageFactory, dbc_path: Path = DBC_PATH) -> None:
         self.ctx, self.msgs = ctx, msgs
-        self.db = cantools.database.load_file(str(dbc_path))
+        db = cantools.database.load_file(str(dbc_path))
+        if not isinstance(db, cantools.database.can.Database):
+            raise ValueError(f"{dbc_path}: not a CAN database (DBC); the simulator's vehicle bus needs one")
+        self.db = db
         ctx.recorder.bag.add_topic(CAN_TOPIC, "can_msgs/msg/Frame")
         self.counters = dict.fromkeys(CAN_RATES_HZ, 0)
-        self.phase_ns = {name: int(ctx.rng("can/phase").integers(0, int(1e9 / hz))) for name, hz in
+        self.phase_ns = {name: int(ctx.rng("can/phase").integers(0, int(NS_PER_S / hz))) for name, hz in
                          CAN_RATES_HZ.items()}
         names = ["t_ns", "frame_id"] + [f"{m}.{s.name}" for m in CAN_RATES_HZ
                                         for s in self.db.get_message_by_name(m).signals]
@@ -117,7 +121,7 @@ class CanPublisher:
         """Per message, the main times of its frames in [t0_ns, t1_ns)."""
         out = {}
         for name, hz in CAN_RATES_HZ.items():
-            period, phase = round(1e9 / hz), self.phase_ns[name]
+            period, phase = round(NS_PER_S / hz), self.phase_ns[name]
             k0 = -(-(t0_ns - phase) // period)
             out[name] = (phase + np.arange(k0, (t1_ns - 1 - phase) // period + 1) * period).astype(np.int64)
         return out
@@ -142,7 +146,7 @@ class CanPublisher:
             msg_def = self.db.get_message_by_name(name)
             signals = vehicle_signals(self.ctx, t_ns)
             for i, t in enumerate(t_ns):
-                values = {}
+                values: dict[str, int | float] = {}
                 for sig in msg_def.signals:
                     if sig.name == "COUNTER":
                         values[sig.name] = self.counters[name] % 16

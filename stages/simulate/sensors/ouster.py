@@ -15,6 +15,7 @@ import json
 import numpy as np
 import pyarrow as pa
 
+from schemas.units import NS_PER_S
 from stages.simulate.clocks import PulseLockedClock
 from stages.simulate.context import SimContext
 from stages.simulate.faults import LIDAR_LOSS_PACKETS
@@ -25,7 +26,6 @@ from stages.simulate.scene import Scene
 
 PACKET_TOPIC = "/lidar_packets"
 STATUS_TOPIC = "/ouster_time_status"
-NS_PER_S = 1_000_000_000
 
 SCAN_INDEX = pa.schema([("frame_id", pa.int64()), ("first_column_t_ns", pa.int64()),
                         ("last_column_t_ns", pa.int64()), ("packets", pa.int64()), ("packets_recorded", pa.int64())])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+from schemas.units import NS_PER_S
 from stages.simulate.context import SimContext
 from stages.simulate.imu import ImuModel
 from stages.simulate.messages import MessageFactory
@@ -34,7 +35,7 @@ class VectorNavPublisher:
     def __init__(self, ctx: SimContext, msgs: MessageFactory) -> None:
         self.ctx, self.msgs = ctx, msgs
         self.clock = ctx.clocks["imu"]
-        self.period_ns = int(round(1e9 / ctx.preset.imu_rate_hz))
+        self.period_ns = int(round(NS_PER_S / ctx.preset.imu_rate_hz))
         self.model = ImuModel(ctx.trajectory, ctx.preset.imu_rate_hz, ctx.rng("imu/noise"))
         self.dev0_ns = int(self.clock.to_device(np.array([ctx.t_start_ns]))[0])
         self.edge_dev_ns = np.sort(self.clock.observe_edges(ctx.edges["IMU"].rise_ns, ctx.rng("imu/syncin")))

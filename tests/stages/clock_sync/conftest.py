@@ -8,33 +8,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.shards import ShardSet, open_shards
+from pipeline.shards import ShardSet
 from stages.clock_sync.config import ClockSyncParams
-from stages.clock_sync.stage import run_clock_sync
-from stages.simulate.clocks import interp_knots
+from stages.simulate import api as sim_api
+from tests.stages.clock_sync.stage_runs import clock_sync, decode_run
 
 SYNC20_DURATION_S = 1200.0
 SYNC20_FAULTS = ("spurious_edges", "missed_pps")
 
 
-def _decode(run: Path, out: Path) -> Path:
-    from stages.decode.stage import run_decode
-
-    assert run_decode(run / "bag", out, run / "rig", None, False) == 0
-    return out
-
-
 @pytest.fixture(scope="session")
 def mini_decoded(mini_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The `mini_run` recording decoded (with its rig bundle)."""
-    return _decode(mini_run, tmp_path_factory.mktemp("mini_decoded") / "decoded")
+    return decode_run(mini_run, tmp_path_factory.mktemp("mini_decoded") / "decoded")
 
 
 @pytest.fixture(scope="session")
 def mini_synced(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """`mini_decoded` clock-synced with the default parameters (events mapped on read)."""
+    """`mini_decoded` clock-synced with the default parameters (events mapped on read), with its truth."""
     out = tmp_path_factory.mktemp("mini_synced") / "synced"
-    assert run_clock_sync(mini_decoded, mini_run / "rig", out, strict=True) == 0
+    assert clock_sync(mini_decoded, mini_run, out, ClockSyncParams(strict=True), mini_run / "truth") == 0
     return out
 
 
@@ -52,9 +45,9 @@ def sync20_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def sync20_synced(sync20_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(decoded, synced) directories of `sync20_run`."""
-    decoded = _decode(sync20_run, tmp_path_factory.mktemp("sync20_decoded") / "decoded")
+    decoded = decode_run(sync20_run, tmp_path_factory.mktemp("sync20_decoded") / "decoded")
     out = tmp_path_factory.mktemp("sync20_synced") / "synced"
-    run_clock_sync(decoded, sync20_run / "rig", out, ClockSyncParams(qa_figures=False))
+    clock_sync(decoded, sync20_run, out, ClockSyncParams(qa_figures=False), sync20_run / "truth")
     return decoded, out
 
 
@@ -63,24 +56,22 @@ class Truth:
 
     def __init__(self, run: Path) -> None:
         self.run = run
-        self.shards: ShardSet = open_shards(run, stage="simulate")
+        self.shards: ShardSet = sim_api.open_truth(run)
 
     def faults(self) -> dict:
         return json.loads((self.run / "truth" / "faults.json").read_text())
 
     def table(self, name: str) -> dict[str, np.ndarray]:
-        t = self.shards.read_table(f"truth/{name}")
+        t = sim_api.truth_table(self.shards, name)
         return {c: t.column(c).to_numpy(zero_copy_only=False) for c in t.column_names}
 
     def to_main(self, clock: str, t_dev_ns: np.ndarray) -> np.ndarray:
         """True main int64 ns of device times of `clock` (knot interpolation, as the simulator's clocks)."""
-        k = self.table(f"clocks/{clock}")
-        return interp_knots(t_dev_ns, k["t_dev_ns"], k["t_ns"])
+        return sim_api.truth_clock(self.shards, clock).to_main(t_dev_ns)
 
     def to_device(self, clock: str, t_ns: np.ndarray) -> np.ndarray:
         """True device int64 ns of main times on `clock`."""
-        k = self.table(f"clocks/{clock}")
-        return interp_knots(t_ns, k["t_ns"], k["t_dev_ns"])
+        return sim_api.truth_clock(self.shards, clock).to_device(t_ns)
 
     @staticmethod
     def rms_us(err_ns: np.ndarray) -> float:

@@ -3,6 +3,9 @@
 import numpy as np
 import pytest
 
+from pipeline.errors import ConfigError
+from schemas.rig import PpsProtocol
+from schemas.units import NS_PER_MS, NS_PER_S
 from stages.clock_sync.coded_pps import (
     BAD_CODE,
     CODE_EDGE,
@@ -12,14 +15,14 @@ from stages.clock_sync.coded_pps import (
     OFF_GRID,
     OK,
     UNANCHORED,
-    DecodeConfig,
     classify_widths,
     decode_split_coded,
     decode_width_coded,
     pair_split_edges,
 )
+from stages.clock_sync.config import ClockSyncParams, CodedPpsParams, PulseParams, check_params
 from stages.simulate.clocks import ClockParams, DeviceClock
-from stages.simulate.teensy import NS_PER_MS, NS_PER_S, teensy_edges
+from stages.simulate.teensy import teensy_edges
 
 CLOCK = DeviceClock(
     ClockParams(754_321_987_000, 90.0, 0.01, 5_000.0),
@@ -123,7 +126,7 @@ def test_sensor_starting_mid_block_needs_coarse_times_and_back_fills():
 
 def test_stream_starting_in_a_later_coded_run_is_not_taken_for_block_0():
     rise, width, e = _wide(t0_s=257, t1_s=900)
-    res = decode_width_coded(rise, width, config=DecodeConfig(assume_first_block=False))
+    res = decode_width_coded(rise, width, params=CodedPpsParams(assume_first_block=False))
     assert (res.status == UNANCHORED).all()
     approx = e.second * NS_PER_S + 40 * NS_PER_S
     _assert_correct(decode_width_coded(rise, width, approx_t_ns=approx), e.second, e.second.size)
@@ -231,3 +234,42 @@ def test_a_later_chain_in_a_coded_run_is_not_taken_for_block_0():
     assert (res.status == UNANCHORED).all()
     approx = truth * NS_PER_S + 7 * NS_PER_S
     _assert_correct(decode_width_coded(rise, width, approx_t_ns=approx), truth, truth.size)
+
+
+OTHER_PROTOCOL = PpsProtocol(block_s=128, max_code=4, wide_base_ms=30, wide_step_ms=20, split_rise_base_ms=40,
+                             split_rise_step_ms=20, trigger_hz=50, trigger_high_ms=10)
+
+
+def test_the_decoder_follows_the_rig_protocol():
+    # the firmware model and the decoder read the same PpsProtocol: another block length and other widths
+    e = teensy_edges(-3 * NS_PER_S, 400 * NS_PER_S, missed_seconds=[8, 130], protocol=OTHER_PROTOCOL)
+    rng = np.random.default_rng(4)
+    rise = CLOCK.observe_edges(e["EVENT"].rise_ns, rng)
+    width = CLOCK.observe_edges(e["EVENT"].fall_ns, rng) - rise
+    np.testing.assert_array_equal(classify_widths(np.array([10, 30, 110, 20]) * NS_PER_MS, protocol=OTHER_PROTOCOL),
+                                  [-1, 0, 4, -2])
+    res = decode_width_coded(rise, width, protocol=OTHER_PROTOCOL)
+    _assert_correct(res, e["EVENT"].second, e["EVENT"].second.size)
+    imu = e["IMU"]
+    res = decode_split_coded(CLOCK.observe_edges(imu.rise_ns, rng), protocol=OTHER_PROTOCOL)
+    on_pps = imu.rise_ns % NS_PER_S == 0  # the pulses; the others are code edges, 40 + 20 k ms later
+    assert (res.status == OK).sum() == on_pps.sum() and (res.status == CODE_EDGE).sum() == (~on_pps).sum()
+    _assert_correct(res, imu.second, on_pps.sum())
+    # decoded with the firmware's default protocol instead, no pulse gets a (wrong) second
+    wrong = decode_width_coded(rise, width)
+    assert not np.any((wrong.status == OK) & (wrong.second != e["EVENT"].second))
+
+
+def test_tolerances_the_protocol_makes_ambiguous_are_config_errors():
+    check_params(ClockSyncParams(), PpsProtocol(), "test")
+    with pytest.raises(ConfigError, match=r"coded_pps\.width_tol_ns"):
+        check_params(ClockSyncParams(coded_pps=CodedPpsParams(width_tol_ns=5 * NS_PER_MS)), PpsProtocol(), "test")
+    with pytest.raises(ConfigError, match=r"coded_pps\.interval_tol_ns"):
+        check_params(ClockSyncParams(), PpsProtocol(split_rise_step_ms=5, tick_ms=5), "test")
+    # the leading-edge threshold (half a second unless set) must separate the widest pulse from the low gap
+    check_params(ClockSyncParams(), PpsProtocol(wide_base_ms=60, wide_step_ms=20), "test")
+    with pytest.raises(ConfigError, match="max_leading_gap_ns"):
+        check_params(ClockSyncParams(pulses=PulseParams(max_leading_gap_ns=100_000_000)),
+                     PpsProtocol(wide_base_ms=60, wide_step_ms=20), "test")
+    with pytest.raises(ConfigError, match="max_leading_gap_ns"):
+        check_params(ClockSyncParams(), PpsProtocol(wide_base_ms=500, wide_step_ms=20), "test")

@@ -6,9 +6,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from schemas.units import NS_PER_MS, NS_PER_S
 from stages.clock_sync import coded_pps, kalman, pulses
 from stages.simulate.clocks import DEFAULT_CLOCKS, ClockParams, DeviceClock, host_record_latency_ns
-from stages.simulate.teensy import NS_PER_MS, NS_PER_S, LineEdges, teensy_edges
+from stages.simulate.teensy import LineEdges, teensy_edges
 
 US = 1_000
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from schemas.units import NS_PER_S
 from stages.clock_sync.lidar_sync import LOCK_JUMP_NS, lock_start, locked_mask
 
-NS_PER_S = 1_000_000_000
 COLUMN_NS = 97_656
 
 

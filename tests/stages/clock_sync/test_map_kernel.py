@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from schemas.units import NS_PER_S
 from stages.clock_sync.kalman import fit_clock_kind
 from stages.clock_sync.main_clock import MainClock
 from stages.clock_sync.map_kernel import map_fit
-
-NS_PER_S = 1_000_000_000
 
 
 @pytest.fixture(scope="module")

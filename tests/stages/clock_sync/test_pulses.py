@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from schemas.units import NS_PER_MS, NS_PER_S
 from stages.clock_sync.pulses import (
     detect_leading_edge,
     event_pulses,
@@ -14,7 +15,7 @@ from stages.clock_sync.pulses import (
     ouster_pulses,
 )
 from stages.simulate.clocks import ClockParams, DeviceClock, PulseLockedClock
-from stages.simulate.teensy import NS_PER_MS, NS_PER_S, teensy_edges
+from stages.simulate.teensy import teensy_edges
 
 US = 1_000
 

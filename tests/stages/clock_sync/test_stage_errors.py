@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
-import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import yaml
 
-from pipeline.errors import ShardError
+from pipeline.errors import ConfigError, ShardError
 from pipeline.shards import open_shards
-from stages.clock_sync.clock_store import load_clock
-from stages.clock_sync.config import ClockSyncParams
-from stages.clock_sync.stage import REPORT_FILE, run_clock_sync
+from stages.clock_sync import api
+from stages.clock_sync.config import ClockSyncParams, CodedPpsParams
+from tests.stages.clock_sync.stage_runs import clock_sync
 
 
 @pytest.fixture(scope="module")
@@ -27,15 +27,15 @@ def broken(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPath
     doc["sensors"]["event_camera_9"] = extra
     (rig / "rig.yaml").write_text(yaml.safe_dump(doc))
     params = ClockSyncParams(min_pulses=11, qa_figures=False)
-    status = run_clock_sync(mini_decoded, rig, tmp / "synced", params, strict=True)
-    lenient = run_clock_sync(mini_decoded, rig, tmp / "synced_lenient", params)
+    status = clock_sync(mini_decoded, rig, tmp / "synced", replace(params, strict=True))
+    lenient = clock_sync(mini_decoded, rig, tmp / "synced_lenient", params)
     return status, lenient, open_shards(tmp / "synced")
 
 
 def test_too_few_pulses_and_missing_stream_are_error_entries(broken):
     status, lenient, syn = broken
     assert status == 1 and lenient == 0
-    rep = json.loads((syn.directory / REPORT_FILE).read_text())
+    rep = api.clock_report(syn)
     cam = rep["sensors"]["cam0"]
     assert cam["status"] == "error" and "10 pulses assigned a main second, need >= 11" in cam["error"]
     ev9 = rep["sensors"]["event_camera_9"]
@@ -51,16 +51,15 @@ def test_too_few_pulses_and_missing_stream_are_error_entries(broken):
     assert "cam0/meta" not in syn.streams and "cam0/frames" not in syn.streams
     assert syn.manifest["qa"]["skipped_streams"]["cam0/meta"] == "sensor 'cam0' not synced"
     with pytest.raises(ShardError, match="no clock for sensor 'cam0'"):
-        load_clock(syn, "cam0")
+        api.clock(syn, "cam0")
 
 
 def test_without_the_imu_the_host_clock_streams_are_errors_too(mini_run: Path, mini_decoded: Path, tmp_path: Path):
     # min_pulses=12: the IMU (11 pulses) fails, so there is no host clock for GPS and CAN; the Ouster (12
     # pulses implied by its polls) is still synced, without coarse host times
-    assert run_clock_sync(mini_decoded, mini_run / "rig", tmp_path / "s", ClockSyncParams(min_pulses=12,
-                                                                                        qa_figures=False)) == 0
+    assert clock_sync(mini_decoded, mini_run, tmp_path / "s", ClockSyncParams(min_pulses=12, qa_figures=False)) == 0
     syn = open_shards(tmp_path / "s")
-    rep = json.loads((syn.directory / REPORT_FILE).read_text())
+    rep = api.clock_report(syn)
     assert rep["host"]["status"] == "error" and "reference VectorNav 'imu' failed" in rep["host"]["error"]
     for sensor in ("gps", "can"):
         assert "host clock, which was not fitted" in rep["sensors"][sensor]["error"]
@@ -69,3 +68,16 @@ def test_without_the_imu_the_host_clock_streams_are_errors_too(mini_run: Path, m
     assert "lidar/time_status" not in syn.streams  # mapped by its host stamps
     assert syn.manifest["qa"]["skipped_streams"]["lidar/time_status"] == "clock 'host' not fitted"
     assert "lidar/scans" in syn.streams and "gps/fix" not in syn.streams
+
+
+def test_missing_inputs_and_ambiguous_tolerances_are_config_errors(mini_run: Path, mini_decoded: Path,
+                                                                   tmp_path: Path):
+    from stages.clock_sync.stage import run
+
+    with pytest.raises(ConfigError, match="--rig"):
+        run(ClockSyncParams(), {"decoded": mini_decoded, "rig": None}, tmp_path / "a")
+    # a width tolerance of half the protocol's 10 ms width step would let two codes overlap
+    bad = ClockSyncParams(coded_pps=CodedPpsParams(width_tol_ns=5_000_000))
+    with pytest.raises(ConfigError, match=r"rig\.yaml: coded_pps\.width_tol_ns=5000000"):
+        clock_sync(mini_decoded, mini_run, tmp_path / "b", bad)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -11,17 +11,18 @@ import pytest
 from pipeline.errors import ShardError
 from pipeline.shards import open_shards
 from schemas.shards import EVENTS_CD_MAIN
-from stages.clock_sync.clock_store import main_clock
+from stages.clock_sync.api import clock as clock_of
+from stages.clock_sync.api import iter_events_on_main
 from stages.clock_sync.config import ClockSyncParams
-from stages.clock_sync.events_on_main import iter_events_on_main, map_cd_batch
-from stages.clock_sync.stage import run_clock_sync
+from stages.clock_sync.events_on_main import map_cd_batch
+from tests.stages.clock_sync.stage_runs import clock_sync
 
 
 @pytest.fixture(scope="module")
 def rewritten(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mini_rewrite") / "synced"
     params = ClockSyncParams(event_strategy="rewrite", qa_figures=False)
-    assert run_clock_sync(mini_decoded, mini_run / "rig", out, params) == 0
+    assert clock_sync(mini_decoded, mini_run, out, params) == 0
     return out
 
 
@@ -48,7 +49,7 @@ def test_on_read_and_rewrite_give_identical_events(mini_decoded: Path, mini_sync
 
 
 def test_map_cd_batch_bounds_and_flags(mini_synced: Path):
-    clock = main_clock(open_shards(mini_synced), "event_camera_0")
+    clock = clock_of(open_shards(mini_synced), "event_camera_0")
     lo, hi = clock.span_ns()
     bound = clock.max_extrapolation_ns
     t_us = np.array([lo - bound - 1_000, lo - 5_000, lo, (lo + hi) // 2, hi, hi + bound - 1_000, hi + bound + 1_000])

@@ -1,5 +1,5 @@
 """clock_sync stage on the decoded mini recording (spurious edges + missed PPS): accuracy against truth, faults
-in the report, outputs and manifest."""
+in the report, outputs and manifest, read through the stage's read API (`stages.clock_sync.api`)."""
 
 from __future__ import annotations
 
@@ -9,19 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.rig_bundle import load_rig
 from pipeline.shards import open_shards
-from schemas.rig import load_rig
-from stages.clock_sync.clock_store import load_clock, main_clock
-from stages.clock_sync.events_on_main import iter_events_on_main
-from stages.clock_sync.stage import REPORT_FILE
-
-NS_PER_S = 1_000_000_000
-NS_PER_MS = 1_000_000
+from schemas.units import NS_PER_MS, NS_PER_S
+from stages.clock_sync import api
 
 
 @pytest.fixture(scope="module")
 def mini(mini_run: Path, mini_decoded: Path, mini_synced: Path, truth_of):
-    return mini_run, open_shards(mini_decoded), open_shards(mini_synced), truth_of(mini_run)
+    return mini_run, open_shards(mini_decoded), api.open_synced(mini_synced), truth_of(mini_run)
 
 
 def _col(table, name):
@@ -30,7 +26,7 @@ def _col(table, name):
 
 def test_event_cd_and_trigger_times(mini):
     _, dec, syn, truth = mini
-    clock = main_clock(syn, "event_camera_0")
+    clock = api.clock(syn, "event_camera_0")
     cd = truth.table("event_camera_0/cd")
     m = clock.map(cd["t_us"] * 1000)
     assert m.ok.all()
@@ -40,13 +36,13 @@ def test_event_cd_and_trigger_times(mini):
     # the decoded stream read through the API: every clean event, on the clock truth gives its sensor time
     n = 0
     errs = []
-    for batch in iter_events_on_main(dec, syn, "event_camera_0"):
+    for batch in api.iter_events_on_main(dec, syn, "event_camera_0"):
         t_us = _col(batch, "t_us")
         errs.append(_col(batch, "t_ns")[::50] - truth.to_main("event_camera_0", t_us[::50] * 1000 + 500))
         n += batch.num_rows
     assert n == dec.streams["event_camera_0/cd"]["rows"]
     assert truth.rms_us(np.concatenate(errs)) <= 20.0
-    trig = syn.read_table("event_camera_0/trigger")
+    trig = api.read_synced_table(syn, "event_camera_0/trigger")
     tt = truth.table("event_camera_0/trigger")
     j = truth.match(tt["t_us"] * 4 + tt["edge"], _col(trig, "t_us") * 4 + _col(trig, "edge"))
     assert truth.rms_us(_col(trig, "t_ns") - tt["t_ns"][j]) <= 20.0
@@ -55,20 +51,22 @@ def test_event_cd_and_trigger_times(mini):
 def test_lidar_column_times_and_lock(mini):
     run, dec, syn, truth = mini
     lock = json.loads((run / "truth" / "clocks" / "lidar_locked.json").read_text())
-    index = syn.read_table("lidar/index")
-    errs, n_pre, n_unmapped_post = [], 0, 0
-    for scan, frame_id in zip(_col(index, "scan"), _col(index, "frame_id"), strict=True):
-        got = syn.npz("lidar/scans", f"scan_{scan:06d}")
-        raw = dec.npz("lidar/scans", f"scan_{scan:06d}")
-        with np.load(run / "truth" / "lidar" / "scans" / f"scan_{frame_id:06d}.npz") as t:
+    index = api.lidar_scan_index(syn, "lidar")
+    frame_of = dict(zip(_col(index, "scan").tolist(), _col(index, "frame_id").tolist(), strict=True))
+    errs, n_pre, n_unmapped_post, n_scans = [], 0, 0, 0
+    for got in api.iter_lidar_column_times(syn, "lidar"):
+        raw = dec.npz("lidar/scans", f"scan_{got.scan:06d}")
+        with np.load(run / "truth" / "lidar" / "scans" / f"scan_{frame_of[got.scan]:06d}.npz") as t:
             true_t = t["column_t_ns"][raw["measurement_id"]]
         valid = (raw["status"] & 1) > 0
         pre = valid & (true_t < lock["lock_t_ns"])
-        mapped = got["t_ns"] >= 0
+        mapped = got.mapped
         n_pre += int(pre.sum())
         n_unmapped_post += int((valid & ~pre & ~mapped).sum())
+        n_scans += 1
         assert not (pre & mapped).any(), "a free-running (pre-lock) column was mapped"
-        errs.append((got["t_ns"] - true_t)[mapped])
+        errs.append((got.t_ns - true_t)[mapped])
+    assert n_scans == index.num_rows
     err = np.concatenate(errs)
     print(f"lidar columns: RMS {truth.rms_us(err):.2f} us, max {np.abs(err).max() / 1e3:.1f} us, "
           f"{n_pre} pre-lock columns left unmapped")
@@ -81,12 +79,12 @@ def test_lidar_column_times_and_lock(mini):
 
 def test_imu_samples_and_rgb_frames(mini):
     _, dec, syn, truth = mini
-    imu = syn.read_table("imu/imu")
+    imu = api.read_synced_table(syn, "imu/imu")
     assert imu.num_rows == dec.streams["imu/imu"]["rows"]
     ti = truth.table("imu")
     j = truth.match(ti["t_dev_ns"], _col(imu, "t_dev_ns"))
     rms_imu = truth.rms_us(_col(imu, "t_ns") - ti["t_ns"][j])
-    frames = syn.read_table("cam0/frames")
+    frames = api.read_synced_table(syn, "cam0/frames")
     tf = truth.table("cam0/frames")
     k = truth.match(tf["camera_time_ns"], _col(frames, "camera_time_ns"))
     rms_mid = truth.rms_us(_col(frames, "t_ns") - tf["t_mid_ns"][k])
@@ -100,11 +98,11 @@ def test_imu_samples_and_rgb_frames(mini):
 
 def test_host_clock_streams(mini):
     _, _, syn, truth = mini
-    gps = syn.read_table("gps/fix")
+    gps = api.read_synced_table(syn, "gps/fix")
     tg = truth.table("gps")
     t = _col(gps, "t_ns")
     err_gps = t - truth.nearest(tg["t_ns"][tg["recorded"]], t)
-    can = syn.read_table("can/frames")
+    can = api.read_synced_table(syn, "can/frames")
     tc = truth.table("can")
     errs = []
     for fid in np.unique(_col(can, "id")):
@@ -114,7 +112,7 @@ def test_host_clock_streams(mini):
     med_gps, med_can = np.median(np.abs(err_gps)) / NS_PER_MS, np.median(np.abs(err_can)) / NS_PER_MS
     print(f"host clock: GPS median |error| {med_gps:.2f} ms, CAN {med_can:.2f} ms")
     assert med_gps <= 5.0 and med_can <= 5.0
-    assert syn.read_table("can/signals").num_rows == syn.streams["can/signals"]["rows"]
+    assert api.read_synced_table(syn, "can/signals").num_rows == syn.streams["can/signals"]["rows"]
 
 
 def test_no_pulse_on_a_wrong_second(mini):
@@ -122,22 +120,22 @@ def test_no_pulse_on_a_wrong_second(mini):
     rig = load_rig(run / "rig").rig
     pulses = truth.table("pulses")
     for sensor in ("event_camera_0", "cam0", "imu"):
-        clock = syn.read_table(f"clock/{sensor}")
-        sec = _col(clock, "second")
-        true_main = truth.to_main(sensor, _col(clock, "t_dev_ns"))
+        fit = api.clock_fit(syn, sensor)
+        sec = fit.t_ns // NS_PER_S
+        true_main = truth.to_main(sensor, fit.t_dev_ns)
         assert np.abs(true_main - sec * NS_PER_S).max() < 2 * NS_PER_MS, sensor
         line = rig.sensors[sensor].sync.line
         real = pulses["second"][(pulses["line"] == line) & (pulses["k"] != -2)]
         assert np.isin(sec, real).all(), f"{sensor}: a pulse assigned to a second without a PPS"
     lock = json.loads((run / "truth" / "clocks" / "lidar_locked.json").read_text())
-    lidar = syn.read_table("clock/lidar")
-    c = (_col(lidar, "t_dev_ns") - _col(lidar, "t_ns")) // NS_PER_S
+    lidar = api.clock_fit(syn, "lidar")
+    c = (lidar.t_dev_ns - lidar.t_ns) // NS_PER_S
     assert np.all(c == lock["second_offset"])
 
 
 def test_report_shows_the_injected_faults(mini):
     run, _, syn, truth = mini
-    rep = json.loads((syn.directory / REPORT_FILE).read_text())
+    rep = api.clock_report(syn)
     faults = truth.faults()
     missed = faults["missed_pps"]["seconds"]
     spurious = faults["spurious_edges"]
@@ -171,15 +169,19 @@ def test_report_shows_the_injected_faults(mini):
 
 def test_outputs_manifest_and_figures(mini):
     _, dec, syn, _ = mini
-    for sensor in ("event_camera_0", "cam0", "imu", "lidar", "host"):
-        fit = load_clock(syn, sensor)
+    assert api.synced_clocks(syn) == ["cam0", "event_camera_0", "host", "imu", "lidar"]
+    for sensor in api.synced_clocks(syn):
+        fit = api.clock_fit(syn, sensor)
         assert fit.t_ns.size == syn.streams[f"clock/{sensor}"]["rows"]
         png = syn.file("qa", f"{sensor}.png")
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    figures = syn.manifest["qa"]["figures"]
+    assert sorted(figures.values()) == [f"qa/{s}.png" for s in api.synced_clocks(syn)]
+    assert all((syn.directory / path).is_file() for path in figures.values())
     expected = {s for s, r in dec.streams.items()
                 if r["kind"] == "parquet" and "/quarantine/" not in s and s != "event_camera_0/cd"}
-    synced = {s for s, r in syn.streams.items() if r["kind"] == "parquet" and not s.startswith("clock/")}
-    assert expected <= synced
+    synced = set(api.synced_tables(syn))
+    assert expected <= synced and not any(s.startswith("clock/") for s in synced)
     qa = syn.manifest["qa"]
     assert qa["events"]["event_camera_0"]["strategy"] == "on_read"
     assert qa["events"]["event_camera_0"]["events"] == dec.streams["event_camera_0/cd"]["rows"]
@@ -189,3 +191,22 @@ def test_outputs_manifest_and_figures(mini):
     assert meta["clock"] == "cam0" and meta["unmapped_rows"] == 0 and "mid-exposure" in meta["t_ns_from"]
     assert syn.streams["gps/fix"]["info"]["clock"] == "host"
     assert syn.manifest["warnings"] == []
+
+
+def test_accuracy_against_truth_in_report_and_manifest(mini):
+    _, _, syn, truth = mini
+    rep = api.clock_report(syn)
+    acc = syn.manifest["qa"]["accuracy"]
+    bounds_us = {"event_camera_0": 20.0, "cam0": 200.0, "imu": 100.0, "lidar": 50.0, "host": 5_000.0}
+    assert set(acc) == {f"{s} clock {m} error (us)" for s in bounds_us for m in ("RMS", "max")}
+    for sensor, bound in bounds_us.items():
+        entry = rep["host"]["accuracy"] if sensor == "host" else rep["sensors"][sensor]["accuracy"]
+        print(f"{sensor}: clock RMS {entry['rms_us']:.3f} us, max {entry['max_abs_us']:.3f} us "
+              f"(in the pulse span RMS {entry['in_span_rms_us']:.3f} us) over {entry['samples']} samples")
+        assert acc[f"{sensor} clock RMS error (us)"] == entry["rms_us"] <= bound
+        assert entry["max_abs_us"] <= 4 * bound and entry["unmapped_samples"] == 0 and entry["samples"] > 1000
+    # the score is the true error of the map: event clock at the truth CD event times, as above
+    clock = api.clock(syn, "event_camera_0")
+    t = np.arange(0, 11 * NS_PER_S, 10 * NS_PER_MS)
+    err = clock.map(truth.to_device("event_camera_0", t)).t_ns - t
+    assert rep["sensors"]["event_camera_0"]["accuracy"]["in_span_rms_us"] == pytest.approx(truth.rms_us(err), abs=0.5)

@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.rig_bundle import load_rig
 from pipeline.shards import open_shards
-from schemas.rig import load_rig
-from stages.clock_sync.stage import REPORT_FILE
+from schemas.units import NS_PER_MS, NS_PER_S
+from stages.clock_sync import api
 
-NS_PER_S = 1_000_000_000
-NS_PER_MS = 1_000_000
 PPS_SENSORS = ("imu", "cam0", "cam1")
 EVENT_CAMERAS = ("event_camera_0", "event_camera_1")
 pytestmark = pytest.mark.slow  # the 20-minute simulation takes minutes (its trajectory truth dominates)
@@ -23,9 +22,8 @@ pytestmark = pytest.mark.slow  # the 20-minute simulation takes minutes (its tra
 @pytest.fixture(scope="module")
 def sync20(sync20_run: Path, sync20_synced: tuple[Path, Path], truth_of):
     decoded, synced = sync20_synced
-    syn = open_shards(synced)
-    return sync20_run, open_shards(decoded), syn, truth_of(sync20_run), json.loads(
-        (syn.directory / REPORT_FILE).read_text())
+    syn = api.open_synced(synced)
+    return sync20_run, open_shards(decoded), syn, truth_of(sync20_run), api.clock_report(syn)
 
 
 def _col(table, name):
@@ -128,3 +126,14 @@ def _true_drift_ppm(truth, sensor: str, seconds: list[int]) -> float:
     t = np.array(seconds, dtype=np.int64) * NS_PER_S
     d = truth.to_device(sensor, t)
     return float(((d[1] - d[0]) - (t[1] - t[0])) / (t[1] - t[0]) * 1e6)
+
+
+def test_accuracy_over_20_minutes(sync20):
+    *_, syn, _, rep = sync20
+    acc = syn.manifest["qa"]["accuracy"]
+    for sensor, bound_us in {"imu": 100.0, "cam0": 200.0, "cam1": 200.0, "lidar": 50.0,
+                             "event_camera_0": 20.0, "event_camera_1": 20.0}.items():
+        entry = rep["sensors"][sensor]["accuracy"]
+        print(f"{sensor}: clock RMS {entry['rms_us']:.3f} us, max {entry['max_abs_us']:.3f} us over 20 min")
+        assert acc[f"{sensor} clock RMS error (us)"] == entry["rms_us"] <= bound_us
+        assert entry["unmapped_samples"] == 0

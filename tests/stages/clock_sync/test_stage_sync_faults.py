@@ -3,29 +3,25 @@ edges and a missed PPS: the IMU join survives the losses, and every row still ma
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pipeline.shards import open_shards
+from schemas.units import NS_PER_MS
+from stages.clock_sync import api
 from stages.clock_sync.config import ClockSyncParams
-from stages.clock_sync.stage import REPORT_FILE, run_clock_sync
-
-NS_PER_MS = 1_000_000
+from tests.stages.clock_sync.stage_runs import clock_sync, decode_run
 
 
 @pytest.fixture(scope="module")
 def synced(sync_faults_run: Path, tmp_path_factory: pytest.TempPathFactory, truth_of):
-    from stages.decode.stage import run_decode
-
     tmp = tmp_path_factory.mktemp("sync_faults")
-    assert run_decode(sync_faults_run / "bag", tmp / "decoded", sync_faults_run / "rig", None, False) == 0
-    run_clock_sync(tmp / "decoded", sync_faults_run / "rig", tmp / "synced", ClockSyncParams(qa_figures=False))
-    syn = open_shards(tmp / "synced")
-    return open_shards(tmp / "decoded"), syn, truth_of(sync_faults_run), json.loads(
-        (syn.directory / REPORT_FILE).read_text())
+    decode_run(sync_faults_run, tmp / "decoded")
+    clock_sync(tmp / "decoded", sync_faults_run, tmp / "synced", ClockSyncParams(qa_figures=False))
+    syn = api.open_synced(tmp / "synced")
+    return open_shards(tmp / "decoded"), syn, truth_of(sync_faults_run), api.clock_report(syn)
 
 
 def _col(table, name):

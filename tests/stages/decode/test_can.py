@@ -8,7 +8,7 @@ import cantools
 import numpy as np
 import pytest
 
-from stages.decode.can import CAN_EFF_FLAG, CanSignalDecoder, DbcLoadError, load_dbc_lenient
+from stages.decode.codecs.can import CAN_EFF_FLAG, CanSignalDecoder, DbcLoadError, load_dbc_lenient
 
 SIM_DBC = Path(__file__).resolve().parents[3] / "schemas" / "dbc" / "octosense_sim.dbc"
 MAZDA = "opendbc_mazda_2017/mazda_2017.dbc"

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stages.decode.evt3_decoder import (
+from stages.decode.codecs.evt3 import (
     REASON_BEFORE_FIRST_TIME_HIGH,
     REASON_OUT_OF_BOUNDS,
     REASON_TIME_HIGH_CORRUPT,

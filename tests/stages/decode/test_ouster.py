@@ -9,13 +9,8 @@ import numpy as np
 import pytest
 from ouster.sdk import core
 
-from stages.decode.ouster import (
-    OusterScanDecoder,
-    PcapError,
-    iter_pcap_scans,
-    metadata_beside,
-    read_pcap_packets,
-)
+from stages.decode.codecs.ouster import OusterScanDecoder
+from stages.decode.codecs.ouster_pcap import PcapError, iter_pcap_scans, metadata_beside, read_pcap_packets
 
 OS2 = "ouster_os2_128_single/OS-2-128-U1_v2.3.0_1024x10.pcap"
 OS1_LEGACY = "ouster_os1_64_legacy_fw20/OS-1-64_1024x10_fw20.pcap"

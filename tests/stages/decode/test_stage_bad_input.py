@@ -18,29 +18,30 @@ import pytest
 from pipeline.bags import BagReader, BagWriter
 from pipeline.errors import BagTruncatedError
 from pipeline.shards import ShardSet, open_shards
-from stages.decode.stage import run_decode
-from stages.decode.video import VideoReader
+from stages.decode.api import video_path
+from stages.decode.codecs.hevc import VideoReader
+from stages.decode.params import DecodeParams
+from stages.decode.stage import run
 from stages.simulate.evt3_encoder import encode_evt3, split_packets, word_times_us
 from stages.simulate.messages import MessageFactory
-from stages.simulate.presets import get_preset
-from stages.simulate.run import simulate
 from stages.simulate.video import FFMPEG_ENCODING, HevcEncoder
 
-SYNC_S = 20.0
+
+def _run_stage(bag: Path, out: Path, rig: Path | None = None, metadata: Path | None = None,
+               strict: bool = False) -> int:
+    """The decode stage's entry point with its default params (`strict` aside)."""
+    return run(DecodeParams(strict=strict), {"bag": bag, "rig": rig, "metadata": metadata}, out)
 
 
 @pytest.fixture(scope="module")
-def sync_pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """The same 20 s sync recording (seed 3, 2 % of IMU/GPS dropped), whole and with its last chunk cut."""
-    root = tmp_path_factory.mktemp("decode_sync")
-    whole, cut = root / "whole", root / "cut"
-    simulate(get_preset("sync", SYNC_S), 3, ("dropped_messages",), whole)
-    simulate(get_preset("sync", SYNC_S), 3, ("dropped_messages", "truncated_final_chunk"), cut)
-    return whole, cut
+def sync_pair(sync_dropped_run: Path, sync_truncated_run: Path) -> tuple[Path, Path]:
+    """The same 20 s sync recording (seed 3, 2 % of IMU/GPS dropped), whole and with its last chunk cut
+    (the suite-wide recordings of tests/conftest.py)."""
+    return sync_dropped_run, sync_truncated_run
 
 
 def _decode(sim: Path, out: Path, strict: bool = False) -> tuple[int, ShardSet]:
-    rc = run_decode(sim / "bag", out, sim / "rig", None, strict=strict)
+    rc = _run_stage(sim / "bag", out, sim / "rig", strict=strict)
     return rc, open_shards(out, stage="decode")
 
 
@@ -74,7 +75,7 @@ def test_strict_fails_only_on_damage(sync_pair: tuple[Path, Path], tmp_path: Pat
     rc, shards = _decode(cut, tmp_path / "strict", strict=True)
     assert rc == 1 and shards.manifest["qa"]["input_damage"]  # output is still written, complete
     clean = fixtures_dir / "evt3_ros2_db3_hd_trigger"
-    assert run_decode(clean, tmp_path / "clean", None, None, strict=True) == 0
+    assert _run_stage(clean, tmp_path / "clean", strict=True) == 0
 
 
 def test_dropped_messages_are_gaps(sync_pair: tuple[Path, Path], tmp_path: Path) -> None:
@@ -150,7 +151,7 @@ def _malformed_bag(path: Path) -> dict[str, list[int]]:
 
 def test_malformed_messages_are_counted_with_topic_and_index(tmp_path: Path) -> None:
     bad = _malformed_bag(tmp_path / "bag")
-    assert run_decode(tmp_path / "bag", tmp_path / "out", None, None, strict=False) == 0
+    assert _run_stage(tmp_path / "bag", tmp_path / "out") == 0
     shards = open_shards(tmp_path / "out", stage="decode")
     events = shards.streams["cam.events"]
     skipped = events["info"]["topics"]["/cam/events"]["skipped"]
@@ -164,7 +165,7 @@ def test_malformed_messages_are_counted_with_topic_and_index(tmp_path: Path) -> 
     assert reasons["after_malformed_packet"]["indices"] == [8, 9]  # until the next keyframe (gop 5)
     n_frames = bad["n_video"][0] - 3
     assert video["counts"]["frames"] == n_frames == shards.read_table("cam.image_raw.ffmpeg/frames").num_rows
-    with VideoReader(shards.file("cam.image_raw.ffmpeg", "video.mp4")) as reader:
+    with VideoReader(video_path(shards, "cam.image_raw.ffmpeg")) as reader:
         assert sum(1 for _ in reader.frames()) == n_frames
     imu = shards.streams["imu"]
     assert imu["info"]["topics"]["/imu"]["skipped"]["undecodable"]["indices"] == bad["/imu"]

@@ -15,17 +15,16 @@ import yaml
 
 from pipeline.bags import BagReader, BagWriter
 from pipeline.shards import ShardSet, open_shards
-from stages.decode.ouster import read_pcap_packets
-from stages.decode.stage import run_decode
-from stages.simulate.presets import get_preset
-from stages.simulate.run import simulate
+from stages.decode.codecs.ouster_pcap import read_pcap_packets
+from stages.decode.params import DecodeParams
+from stages.decode.stage import run
 
 OS1 = "ouster_os1_64_legacy_fw20/OS-1-64_1024x10_fw20.pcap"
 OS2 = "ouster_os2_128_single/OS-2-128-U1_v2.3.0_1024x10.pcap"
 
 
 def _decode(src: Path, out: Path, rig: Path | None = None, metadata: Path | None = None) -> ShardSet:
-    assert run_decode(src, out, rig, metadata, strict=False) == 0
+    assert run(DecodeParams(), {"bag": src, "rig": rig, "metadata": metadata}, out) == 0
     return open_shards(out, stage="decode")
 
 
@@ -124,9 +123,8 @@ def test_ros1_bag_imu_fix_odometry(fixtures_dir: Path, tmp_path: Path) -> None:
     assert imu["log_time_ns"][0] == first.log_time_ns
 
 
-def test_mazda_dbc_decodes_with_warnings(fixtures_dir: Path, tmp_path: Path) -> None:
-    sim = tmp_path / "sim"
-    simulate(get_preset("sync", 8.0), 1, (), sim)
+def test_mazda_dbc_decodes_with_warnings(fixtures_dir: Path, tmp_path: Path, sync_dropped_run: Path) -> None:
+    sim = sync_dropped_run
     rig = tmp_path / "rig"
     shutil.copytree(sim / "rig", rig)
     shutil.copyfile(fixtures_dir / "opendbc_mazda_2017" / "mazda_2017.dbc", rig / "mazda_2017.dbc")

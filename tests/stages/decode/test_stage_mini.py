@@ -20,9 +20,24 @@ import pytest
 
 from pipeline.bags import BagReader
 from pipeline.shards import ShardSet, open_shards
-from stages.decode.stage import run_decode
-from stages.decode.video import VideoReader
-from stages.decode.video_frames import DecodedVideo
+from stages.decode.api import (
+    DecodedVideo,
+    iter_cd_events,
+    iter_lidar_scans,
+    lidar_imu,
+    lidar_metadata,
+    lidar_scan_count,
+    lidar_scan_index,
+    open_decoded,
+    read_can_frames,
+    read_can_signals,
+    read_triggers,
+    streams_of_type,
+    video_path,
+)
+from stages.decode.codecs.hevc import VideoReader
+from stages.decode.params import DecodeParams
+from stages.decode.stage import run
 
 pytestmark = pytest.mark.slow
 FAULTS = ("lidar_packet_loss", "evt3_time_high_corruption", "dropped_messages")
@@ -40,7 +55,7 @@ def sim(mini_faults_run: Path) -> Path:
 @pytest.fixture(scope="module")
 def decoded(sim: Path) -> ShardSet:
     out = sim.parent / "decoded"
-    assert run_decode(sim / "bag", out, sim / "rig", None, strict=False) == 0
+    assert run(DecodeParams(), {"bag": sim / "bag", "rig": sim / "rig", "metadata": None}, out) == 0
     return open_shards(out, stage="decode")
 
 
@@ -148,7 +163,7 @@ def test_packet_table_relates_sensor_time_to_host_time(sim: Path, decoded: Shard
 
 
 def test_lidar_scans_equal_truth(sim: Path, decoded: ShardSet) -> None:
-    index = decoded.read_table("lidar/index").to_pydict()
+    index = lidar_scan_index(decoded, "lidar").to_pydict()
     true = truth(sim, "lidar/index").to_pydict()
     assert index["frame_id"] == true["frame_id"]
     assert index["complete"] == [r == p for r, p in zip(true["packets_recorded"], true["packets"], strict=True)]
@@ -158,21 +173,22 @@ def test_lidar_scans_equal_truth(sim: Path, decoded: ShardSet) -> None:
     assert index["n_missing_packets"] == [p - r for r, p in zip(true["packets_recorded"], true["packets"],
                                                                   strict=True)]
     returned = 0
-    for k, frame_id in enumerate(index["frame_id"]):
-        scan = decoded.npz("lidar/scans", f"scan_{k:06d}")
+    assert lidar_scan_count(decoded, "lidar") == len(index["frame_id"])
+    for k, (frame_id, scan) in enumerate(zip(index["frame_id"], iter_lidar_scans(decoded, "lidar"), strict=True)):
+        assert (scan.scan, scan.frame_id) == (k, frame_id)
         with np.load(sim / "truth" / "lidar" / "scans" / f"scan_{frame_id:06d}.npz") as t:
             range_m, t_dev = t["range_m"].astype(np.float64), t["column_t_dev_ns"]
-        hit = scan["range_mm"] > 0
+        hit = scan.range_mm > 0
         returned += int(hit.sum())
-        assert np.array_equal(scan["range_mm"][hit], np.round(range_m[hit] * 1000).astype(np.uint32))
-        valid = (scan["status"] & 1).astype(bool)
-        assert np.array_equal(scan["t_dev_ns"][valid], t_dev[valid])
-        assert valid.all() == bool(scan["complete"])
+        assert np.array_equal(scan.range_mm[hit], np.round(range_m[hit] * 1000).astype(np.uint32))
+        valid = (scan.status & 1).astype(bool)
+        assert np.array_equal(scan.t_dev_ns[valid], t_dev[valid])
+        assert valid.all() == scan.complete
         assert index["first_t_dev_ns"][k] == t_dev[valid][0] and index["last_t_dev_ns"][k] == t_dev[valid][-1]
     assert returned > 0.5 * 64 * 1024 * len(index["frame_id"])
     counts = decoded.streams["lidar"]["counts"]
     assert counts["dropped_packets"] == len(lost["packet_indices"]) and counts["incomplete_scans"] == 1
-    assert json.loads(decoded.file("lidar", "metadata.json").read_text()) == json.loads(
+    assert lidar_metadata(decoded, "lidar") == json.loads(
         (sim / "rig" / "ouster_metadata.json").read_text())
 
 
@@ -194,13 +210,13 @@ def test_video_frames_equal_truth_and_mp4_decodes(sim: Path, decoded: ShardSet) 
     assert frames["keyframe"][0] and sum(frames["keyframe"]) == -(-len(true["frame"]) // 15)
     meta = decoded.read_table(f"{CAM}/meta").to_pydict()
     assert meta["header_stamp_ns"] == true["header_stamp_ns"]
-    with VideoReader(decoded.file(CAM, "video.mp4"), pixel_format="gray") as reader:
+    with VideoReader(video_path(decoded, CAM), pixel_format="gray") as reader:
         assert reader.num_frames == len(true["frame"])
         assert sum(1 for _ in reader.frames()) == len(true["frame"])
 
 
 def test_decoded_video_reader_by_index_and_time(decoded: ShardSet) -> None:
-    with DecodedVideo(decoded.directory, CAM) as video:
+    with DecodedVideo(decoded, CAM) as video:
         stamps = video.stamps_ns
         picked = list(video.between(int(stamps[100]), int(stamps[103])))
         assert [row["frame"] for row, _ in picked] == [100, 101, 102]
@@ -241,10 +257,10 @@ def test_can_frames_and_signals_equal_truth(sim: Path, decoded: ShardSet) -> Non
         msg = db.get_message_by_frame_id(row["frame_id"])
         data = bytes(msg.encode({s.name: row[f"{msg.name}.{s.name}"] for s in msg.signals}, strict=True))
         by_payload[(row["frame_id"], data.ljust(8, b"\0"))] = row
-    frames = decoded.read_table("can/frames").to_pydict()
+    frames = read_can_frames(decoded).to_pydict()
     assert len(frames["id"]) == len(true_rows)
     assert all((i, d) in by_payload for i, d in zip(frames["id"], frames["data"], strict=True))
-    signals = decoded.read_table("can/signals").to_pydict()
+    signals = read_can_signals(decoded).to_pydict()
     assert len(signals["id"]) == len(true_rows)
     for k, (frame_id, data) in enumerate(zip(frames["id"], frames["data"], strict=True)):
         msg, row = db.get_message_by_frame_id(frame_id), by_payload[(frame_id, data)]
@@ -254,3 +270,15 @@ def test_can_frames_and_signals_equal_truth(sim: Path, decoded: ShardSet) -> Non
             assert abs(signals[name][k] - row[name]) <= sig.scale / 2 + 1e-9, name
         other = [c for c in signals if "." in c and not c.startswith(msg.name + ".")]
         assert all(np.isnan(signals[c][k]) for c in other)
+
+
+def test_read_api_finds_streams_and_reads_events_and_can(decoded: ShardSet) -> None:
+    assert open_decoded(decoded.directory).manifest == decoded.manifest
+    assert streams_of_type(decoded, "event_camera") == [EVCAM] and streams_of_type(decoded, "ouster_lidar") == ["lidar"]
+    counts = decoded.streams[EVCAM]["counts"]
+    batches = list(iter_cd_events(decoded, EVCAM, columns=["t_us"], batch_rows=100_000))
+    assert sum(b.num_rows for b in batches) == counts["cd_events"] and all(b.num_rows <= 100_000 for b in batches)
+    assert read_triggers(decoded, EVCAM).num_rows == counts["triggers"]
+    assert lidar_imu(decoded, "lidar") is None  # the simulated Ouster sends no IMU packets
+    brake = read_can_signals(decoded, columns=["BRAKE.BRAKE_PRESSURE"])
+    assert brake.column_names == ["log_time_ns", "header_stamp_ns", "id", "BRAKE.BRAKE_PRESSURE"]

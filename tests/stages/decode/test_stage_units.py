@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from schemas.rig import load_rig
-from stages.decode.plan import StreamPlanner, topic_stream_name
+from pipeline.rig_bundle import load_rig
 from stages.decode.reorder import ReorderBuffer
-from stages.decode.topic_stats import GapCounter, TopicLog
+from stages.decode.router import TopicRouter, topic_stream_name
+from stages.decode.writers.topic_stats import GapCounter, TopicLog
 
 RIG = {
     "name": "test", "pps": {}, "host_clock_filter": {"r_std_s": 0.025, "q_diag": [1e-6, 1e-9]},
@@ -31,34 +31,34 @@ def test_topic_stream_name() -> None:
     assert topic_stream_name("/imu") == "imu" and topic_stream_name("fix") == "fix"
 
 
-def test_planner_with_rig_names_streams_and_tables(tmp_path: Path) -> None:
+def test_router_with_rig_names_streams_and_tables(tmp_path: Path) -> None:
     (tmp_path / "rig.yaml").write_text(yaml.safe_dump(RIG))
-    planner = StreamPlanner(load_rig(tmp_path))
-    video = planner.route("/cam_sync/cam1/image_raw/ffmpeg", "ffmpeg_image_transport_msgs/msg/FFMPEGPacket")
-    meta = planner.route("/cam_sync/cam1/meta", "flir_camera_msgs/msg/ImageMetaData")
-    status = planner.route("/ouster_time_status", "ouster_http_node/msg/TimeStatus")
+    router = TopicRouter(load_rig(tmp_path))
+    video = router.route("/cam_sync/cam1/image_raw/ffmpeg", "ffmpeg_image_transport_msgs/msg/FFMPEGPacket")
+    meta = router.route("/cam_sync/cam1/meta", "flir_camera_msgs/msg/ImageMetaData")
+    status = router.route("/ouster_time_status", "ouster_http_node/msg/TimeStatus")
     assert video is not None and meta is not None and status is not None
     assert (video.stream, video.table, video.stream_type, video.spec.role) == ("cam1", "frames", "flir_camera", "left")
     assert (meta.stream, meta.table) == ("cam1", "meta")
     assert (status.stream, status.table, status.sensor) == ("lidar", "time_status", "lidar")
     # a topic the rig does not name is decoded as without a rig; unknown types are not routed
-    other = planner.route("/vectornav/imu_uncompensated", "sensor_msgs/msg/Imu")
+    other = router.route("/vectornav/imu_uncompensated", "sensor_msgs/msg/Imu")
     assert other is not None and (other.stream, other.table, other.sensor) == ("vectornav.imu_uncompensated",
                                                                               "imu", None)
-    assert planner.route("/lf/lowstate", "unitree_go/msg/LowState") is None
+    assert router.route("/lf/lowstate", "unitree_go/msg/LowState") is None
     topics = {"/cam_sync/cam1/meta": "flir_camera_msgs/msg/ImageMetaData",
               "/cam_sync/cam0/meta": "flir_camera_msgs/msg/ImageMetaData"}
-    assert planner.meta_partner(video, topics) == "/cam_sync/cam1/meta"
+    assert router.meta_partner(video, topics) == "/cam_sync/cam1/meta"
 
 
-def test_planner_without_rig_pairs_video_with_meta_of_its_namespace() -> None:
-    planner = StreamPlanner(None)
-    video = planner.route("/cam_sync/cam0/image_raw/ffmpeg", "ffmpeg_image_transport_msgs/msg/FFMPEGPacket")
+def test_router_without_rig_pairs_video_with_meta_of_its_namespace() -> None:
+    router = TopicRouter(None)
+    video = router.route("/cam_sync/cam0/image_raw/ffmpeg", "ffmpeg_image_transport_msgs/msg/FFMPEGPacket")
     assert video is not None and video.stream == "cam_sync.cam0.image_raw.ffmpeg"
     meta = "flir_camera_msgs/msg/ImageMetaData"
     topics = {"/cam_sync/cam0/meta": meta, "/cam_sync/cam1/meta": meta, "/meta": meta}
-    assert planner.meta_partner(video, topics) == "/cam_sync/cam0/meta"
-    assert planner.meta_partner(video, {"/cam_sync/cam1/meta": meta, "/meta": meta}) is None
+    assert router.meta_partner(video, topics) == "/cam_sync/cam0/meta"
+    assert router.meta_partner(video, {"/cam_sync/cam1/meta": meta, "/meta": meta}) is None
 
 
 def test_gap_counter_sequence_mode() -> None:

@@ -6,7 +6,7 @@ import av
 import numpy as np
 import pytest
 
-from stages.decode.video import (
+from stages.decode.codecs.hevc import (
     HevcRemuxer,
     RemuxStats,
     VideoFormatError,

@@ -13,9 +13,11 @@ from stages.simulate.camera import (
     render_rectified_truth,
     undistort_normalized,
 )
+from stages.simulate.mesh import CLASS_ID, MeshBuilder
 from stages.simulate.rig_geometry import BODY_T_RGB_LEFT, DEFAULT_PLUMB_BOB, body_T_forward_camera, pinhole_K
+from stages.simulate.textures import TEX_FLAT
 from stages.simulate.trajectory import Trajectory
-from stages.simulate.world import CLASS_ID, SUN_DIR_WORLD, TEX_FLAT, MeshBuilder, World
+from stages.simulate.world import SUN_DIR_WORLD, World
 
 NS = 1_000_000_000
 W, H = 240, 180

@@ -13,11 +13,11 @@ from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from app.cli import octo
 from pipeline.bags import BagReader
-from pipeline.cli import octo
 from pipeline.errors import BagTruncatedError
+from pipeline.rig_bundle import load_rig
 from pipeline.shards import open_shards
-from schemas.rig import load_rig
 
 import evt3  # isort: skip  (the independent PyPI decoder)
 
@@ -285,11 +285,24 @@ def test_bad_simulate_arguments_are_clear_errors_and_leave_nothing(tmp_path: Pat
 
     runner = CliRunner()
     out = tmp_path / "x"
-    result = runner.invoke(octo, ["simulate", "--preset", "mini", "--seed", "0", "--duration", "5", "--out", str(out)])
-    assert result.exit_code == 2 and "needs at least 8 s" in result.output
-    result = runner.invoke(octo, ["simulate", "--preset", "sync", "--seed", "0", "--faults", "cold", "--out", str(out)])
-    assert result.exit_code == 2 and "unknown fault 'cold'" in result.output
-    result = runner.invoke(octo, ["simulate", "--preset", "sync", "--seed", "0", "--duration", "8", "--faults",
-                                  "spurious_edges", "--out", str(out)])
-    assert isinstance(result.exception, ConfigError) and "--duration 13" in str(result.exception)
+    for args, message in ((["--preset", "mini", "--duration", "5"], "needs at least 8 s"),
+                          (["--preset", "sync", "--faults", "cold"], "unknown fault 'cold'"),
+                          (["--preset", "sync", "--duration", "8", "--faults", "spurious_edges"], "--duration 13")):
+        result = runner.invoke(octo, ["simulate", "--seed", "0", *args, "--out", str(out)])
+        assert isinstance(result.exception, ConfigError) and message in str(result.exception), result.output
+    result = runner.invoke(octo, ["simulate", "--preset", "huge", "--seed", "0", "--out", str(out)])
+    assert result.exit_code == 2 and "huge" in result.output  # click refuses a preset that is not a choice
     assert not out.exists() and not list(tmp_path.glob(".x.partial-*"))
+
+
+def test_the_rig_bundle_records_the_firmware_protocol(mini_run: Path) -> None:
+    import dataclasses
+
+    import yaml
+
+    from schemas.rig import PpsProtocol
+
+    doc = yaml.safe_load((mini_run / "rig" / "rig.yaml").read_text())
+    assert doc["pps"] == dataclasses.asdict(PpsProtocol())  # every field, as the firmware model ran it
+    assert load_rig(mini_run / "rig").rig.pps == PpsProtocol()
+    assert open_shards(mini_run).manifest["params"]["pps"] == doc["pps"]

@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
+from schemas.rig import PpsProtocol
+from schemas.units import NS_PER_MS, NS_PER_S
 from stages.simulate.teensy import (
     K_PLAIN,
     K_SPURIOUS,
     LINES,
-    NS_PER_MS,
-    NS_PER_S,
+    check_protocol,
     code_of_second,
     pps_index,
     teensy_edges,
@@ -117,3 +118,31 @@ def test_spurious_pulses_are_added_and_validated():
         teensy_edges(0, 5 * NS_PER_S, spurious_edges_ns={"GPS": np.array([500 * NS_PER_MS])})
     with pytest.raises(ValueError, match="greater"):
         teensy_edges(5, 5)
+
+
+def test_the_protocol_drives_the_firmware_model():
+    proto = PpsProtocol(block_s=128, max_code=4, wide_base_ms=30, wide_step_ms=20, split_rise_base_ms=40,
+                        split_rise_step_ms=20, trigger_hz=50, trigger_high_ms=10)
+    np.testing.assert_array_equal(pps_index([0, 126, 127, 128], proto), [1, 127, 0, 1])
+    k = code_of_second(np.arange(140), proto)
+    assert set(np.flatnonzero(k >= 0).tolist()) == {0, 1, 2, 3, 127, 128, 129, 130, 131}
+    e = teensy_edges(0, 140 * NS_PER_S, protocol=proto)
+    wide = e["EVENT"]
+    for kk in range(5):
+        w = wide.width_ns[wide.k == kk]
+        assert w.size and np.all(w == (30 + 20 * kk) * NS_PER_MS)
+    assert np.all(wide.width_ns[wide.k == K_PLAIN] == 10 * NS_PER_MS)
+    split = e["IMU"]
+    for kk in range(5):
+        rise = split.rise_ns[split.k == kk]
+        sec = split.second[split.k == kk]
+        assert set((rise - sec * NS_PER_S).tolist()) == {0, (40 + 20 * kk) * NS_PER_MS}
+    trig = e["RGB_L"]
+    assert np.all(np.diff(trig.rise_ns) == 20 * NS_PER_MS) and np.all(trig.width_ns == 10 * NS_PER_MS)
+
+
+@pytest.mark.parametrize("bad", [{"wide_step_ms": 7}, {"trigger_hz": 300}, {"split_rise_base_ms": 10},
+                                 {"max_code": 255}, {"wide_base_ms": 900, "wide_step_ms": 20}])
+def test_a_protocol_the_firmware_cannot_emit_is_refused(bad):
+    with pytest.raises(ValueError, match="pps"):
+        check_protocol(PpsProtocol(**bad))

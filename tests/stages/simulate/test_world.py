@@ -5,18 +5,11 @@ import pickle
 import numpy as np
 import pytest
 
+from stages.simulate.mesh import CLASS_ID, CLASS_NAMES, MeshBuilder, car_mesh
+from stages.simulate.textures import TEX_FACADE, TEX_FLAT, texture_pattern
 from stages.simulate.trajectory import Trajectory
-from stages.simulate.world import (
-    CLASS_ID,
-    CLASS_NAMES,
-    TEX_FACADE,
-    TEX_FLAT,
-    MeshBuilder,
-    MovingVehicle,
-    World,
-    car_mesh,
-    texture_pattern,
-)
+from stages.simulate.vehicles import MovingVehicle
+from stages.simulate.world import World
 
 NS = 1_000_000_000
 

@@ -1,0 +1,24 @@
+"""The registry: every stage of the pipeline, in DAG order. Adding a stage is one package plus one entry here.
+
+The `octo` sub-commands (`app.cli`), `octo batch`'s choices (`app.batch`) and the dvc.yaml drift check
+(`pipeline.dvc_check`, run by the tests) are derived from `STAGES`. The report stage is built last from the
+outputs of all the others, so that a new stage's manifest and figures appear on the page without more code.
+"""
+
+from __future__ import annotations
+
+from pipeline.stage_contract import Stage
+from stages.clock_sync import STAGE as CLOCK_SYNC
+from stages.decode import STAGE as DECODE
+from stages.report import report_stage
+from stages.simulate import STAGE as SIMULATE
+
+_PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC)
+REPORT = report_stage(tuple(dict.fromkeys(s.output for s in _PRODUCERS)))
+
+STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT)}
+
+
+def per_sequence_stages() -> list[Stage]:
+    """The stages that run once per sequence of params.yaml `sequences` (what `octo batch` can fan out)."""
+    return [s for s in STAGES.values() if s.foreach == "sequences"]

@@ -1,0 +1,93 @@
+"""Drift check between the stage registry and `dvc.yaml` / `params.yaml`.
+
+For every registered stage, dvc.yaml must hold a stage of the same name whose command, data and code
+dependencies, params and outputs are the ones the declaration implies:
+
+- per-sequence stages (`foreach: ${sequences}`): `octo <command> data/${item} --params params.yaml`, deps
+  `data/${item}/<source>` for each source plus the stage's package, `schemas` and `pipeline` (and its
+  `code_deps`), params `[<name>]`, outs `[data/${item}/<output>]`;
+- simulated-sequence stages (`foreach: ${simulate}`): `octo <command> --params params.yaml --params-section
+  <name>.${key} --out data/${key}/<output>`, params `[<name>.${key}]`, outs `[data/${key}/<output>]`.
+
+dvc.yaml may hold no stage the registry does not know, and params.yaml must hold every stage's section in a
+form its params dataclass accepts. `drift(...)` returns one line per difference (empty: in sync).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from pipeline.config import read_yaml
+from pipeline.errors import ConfigError
+from pipeline.stage_contract import Stage
+
+
+def expected_dvc_stage(stage: Stage) -> dict[str, Any]:
+    """The dvc.yaml entry `stage` implies (see the module docstring)."""
+    code = [f"stages/{stage.name}", *stage.code_deps, "schemas", "pipeline"]
+    if stage.foreach == "simulate":
+        return {
+            "foreach": "${simulate}",
+            "do": {
+                "cmd": f"octo {stage.command} --params params.yaml --params-section {stage.name}.${{key}} "
+                       f"--out data/${{key}}/{stage.output}",
+                "deps": code,
+                "params": [f"{stage.name}.${{key}}"],
+                "outs": [f"data/${{key}}/{stage.output}"],
+            },
+        }
+    return {
+        "foreach": "${sequences}",
+        "do": {
+            "cmd": f"octo {stage.command} data/${{item}} --params params.yaml",
+            "deps": [f"data/${{item}}/{s}" for s in stage.sources] + code,
+            "params": [stage.name],
+            "outs": [f"data/${{item}}/{stage.output}"],
+        },
+    }
+
+
+def _params_drift(stage: Stage, params_doc: Mapping[str, Any], params_path: Path) -> list[str]:
+    if stage.foreach == "simulate":
+        entries = params_doc.get(stage.name) or {}
+        sections = [(f"{stage.name}.{k}", v) for k, v in entries.items()] if isinstance(entries, Mapping) else []
+        if not sections:
+            return [f"{params_path}: no `{stage.name}` entries (each simulated sequence is one)"]
+    else:
+        if stage.name not in params_doc:
+            return [f"{params_path}: no `{stage.name}` section (dvc.yaml lists it as the stage's params)"]
+        sections = [(stage.name, params_doc[stage.name] or {})]
+    problems = []
+    for key, section in sections:
+        try:
+            stage.params_from(section, f"{params_path}: section {key!r}")
+        except ConfigError as err:
+            problems.append(str(err))
+    return problems
+
+
+def drift(stages: Iterable[Stage], dvc_yaml: Path, params_yaml: Path) -> list[str]:
+    """Differences between the registry and dvc.yaml / params.yaml, one line each (empty when in sync)."""
+    dvc_stages = read_yaml(dvc_yaml).get("stages") or {}
+    params_doc = read_yaml(params_yaml)
+    problems: list[str] = []
+    registered = list(stages)
+    for stage in registered:
+        if stage.name not in dvc_stages:
+            problems.append(f"{dvc_yaml}: no stage {stage.name!r} (the registry has it)")
+            continue
+        want, have = expected_dvc_stage(stage), dvc_stages[stage.name]
+        if have.get("foreach") != want["foreach"]:
+            problems.append(f"{dvc_yaml}: {stage.name}.foreach is {have.get('foreach')!r}, want {want['foreach']!r}")
+        body = have.get("do") or {}
+        for key, value in want["do"].items():
+            got = " ".join(str(body.get(key, "")).split()) if key == "cmd" else body.get(key)
+            if got != value:
+                problems.append(f"{dvc_yaml}: {stage.name}.do.{key} is {got!r}, the registry implies {value!r}")
+        problems += _params_drift(stage, params_doc, params_yaml)
+    known = {s.name for s in registered}
+    problems += [f"{dvc_yaml}: stage {name!r} is not in the registry (app/registry.py)"
+                 for name in dvc_stages if name not in known]
+    return problems
