@@ -39,6 +39,7 @@ stages:
         - data/${item}/decoded
         - data/${item}/raw
         - stages/clock_sync
+        - stages/simulate
         - schemas
         - pipeline
       params:

@@ -2,11 +2,11 @@
 
 What it measures (each end-to-end run in its own subprocess, so its peak RSS is that run's alone):
 
-- the decode stage (`stages.decode.stage.run`) on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta, VectorNav,
-  Ouster time status, GPS, CAN): wall time, bag MB/s, peak RSS -- the memory-bound check (RSS must not grow
+- `stages.decode.stage.run` on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta,
+  VectorNav, Ouster time status, GPS, CAN): wall time, bag MB/s, peak RSS -- the memory-bound check (RSS must not grow
   with the recording's length);
-- the decode stage (`stages.decode.stage.run`) on a `mini` bag (8 s: 320x240 events, 480x360 HEVC, Ouster 64x1024 packets): wall time, MB/s,
-  peak RSS;
+- `stages.decode.stage.run` on a `mini` bag (8 s: 320x240 events, 480x360 HEVC, Ouster 64x1024 packets): wall
+  time, MB/s, peak RSS;
 - on the mini bag's packets: raw bag read MB/s (no deserialisation), EVT3 decode Mev/s of our `Evt3Decoder`
   beside the `evt3` PyPI decoder on the same packets (best of `--repeat`, warm), and LiDAR scans/s of
   `OusterScanDecoder` alone and of the stream writer (NPZ + index).

@@ -68,10 +68,10 @@ def sync_faults_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _needs_recording(item: pytest.Item) -> bool:
-    """True when the test uses a simulated recording: a fixture whose name ends in `_run` (or one built on it:
-    decoded/synced variants), or the `simulates` marker for a test that simulates its own."""
+    """True when the test uses a simulated recording: a fixture whose name ends in `_run`, or one built on one
+    (decoded/synced variants; pytest's fixture closure lists every fixture a test depends on)."""
     names = getattr(item, "fixturenames", ())
-    return any(n.endswith(("_run", "_decoded", "_synced")) for n in names) or item.get_closest_marker("simulates")
+    return any(n.endswith(("_run", "_decoded", "_synced")) for n in names)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

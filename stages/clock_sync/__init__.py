@@ -18,4 +18,5 @@ STAGE = Stage(
     ),
     output="synced",
     run=lazy_run("stages.clock_sync.stage"),
+    code_deps=("stages/simulate",),  # reads the simulator's truth through stages.simulate.api (accuracy)
 )

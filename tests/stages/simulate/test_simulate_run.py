@@ -193,17 +193,21 @@ def test_flir_line_status_marks_the_frames_exposed_during_coded_pulses(mini_run:
     assert sorted(set(coded)) == [1, 2, 3, 4, 5, 6]  # the first block's coded run is inside the recording
 
 
-def test_same_seed_gives_identical_bytes_and_other_seeds_differ(tmp_path: Path) -> None:
+def _file_bytes(run: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_gives_identical_bytes_and_other_seeds_differ(
+    tmp_path: Path, sync_dropped_run: Path, sync_faults_run: Path
+) -> None:
     from stages.simulate.presets import get_preset
     from stages.simulate.run import simulate
 
-    for name, seed in (("a", 5), ("b", 5), ("c", 6)):
-        simulate(get_preset("sync", 12.0), seed, (), tmp_path / name / "run")
-    mcap = [(tmp_path / n / "run" / "bag" / "bag.mcap").read_bytes() for n in "abc"]
-    assert mcap[0] == mcap[1] and mcap[0] != mcap[2]
-    manifests = [open_shards(tmp_path / n / "run").manifest for n in "ab"]
-    assert manifests[0]["streams"] == manifests[1]["streams"]
-    clocks = [_truth(tmp_path / n / "run", "clocks/imu")["t_dev_ns"][0] for n in "ac"]
+    params = open_shards(sync_dropped_run).manifest["params"]  # the suite-wide run once more, same everything
+    again = tmp_path / "again"
+    simulate(get_preset("sync", params["preset"]["duration_s"]), params["seed"], tuple(params["faults"]), again)
+    assert _file_bytes(again) == _file_bytes(sync_dropped_run)  # bag, rig, truth and manifest, byte for byte
+    clocks = [_truth(r, "clocks/imu")["t_dev_ns"][0] for r in (sync_dropped_run, sync_faults_run)]  # seeds 3, 2
     assert clocks[0] != clocks[1]
 
 
@@ -235,12 +239,8 @@ def test_sync_faults_appear_in_the_bag_as_documented(sync_faults_run: Path) -> N
     assert _bag_counts(sync_faults_run)["/ublox_gps_node/fix"] == sum(gps["recorded"])
 
 
-def test_truncated_final_chunk_is_salvageable(tmp_path: Path) -> None:
-    from stages.simulate.presets import get_preset
-    from stages.simulate.run import simulate
-
-    out = tmp_path / "run"
-    simulate(get_preset("sync", 10.0), 3, ("truncated_final_chunk",), out)
+def test_truncated_final_chunk_is_salvageable(sync_truncated_run: Path) -> None:
+    out = sync_truncated_run
     applied = json.loads((out / "truth" / "faults.json").read_text())["truncated_final_chunk"]
     written = sum(_bag_counts(out).values())
     read = 0
