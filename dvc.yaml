@@ -47,6 +47,22 @@ stages:
       outs:
         - data/${item}/synced
 
+  events:
+    foreach: ${sequences}
+    do:
+      cmd: octo events data/${item} --params params.yaml
+      deps:
+        - data/${item}/decoded
+        - data/${item}/synced
+        - data/${item}/raw
+        - stages/events
+        - schemas
+        - pipeline
+      params:
+        - events
+      outs:
+        - data/${item}/events
+
   report:
     foreach: ${sequences}
     do:
@@ -55,6 +71,7 @@ stages:
         - data/${item}/raw
         - data/${item}/decoded
         - data/${item}/synced
+        - data/${item}/events
         - stages/report
         - schemas
         - pipeline

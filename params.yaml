@@ -31,6 +31,19 @@ clock_sync:
   event_strategy: on_read
   qa_figures: true
 
+# Event filter bank (stages/events/params.py: EventsParams; the paper's appendix values): denoise, leaky
+# integrators, gamma, normalisation, read out at the left RGB frame paired with each LiDAR scan.
+events:
+  denoise: true
+  denoise_window_px: 3
+  denoise_window_ns: 1000000
+  tau_ms: [8.0, 18.0, 44.0]
+  alpha: [0.0247, 0.01105, 0.00454]
+  gamma: [0.4, 0.5, 0.6]
+  norm: [0.5289, 0.3912, 0.2587]
+  readout: lidar
+  qa_figures: true
+
 # Report (stages/report/params.py: ReportParams): one HTML page per sequence, data/<name>/report/report.html.
 report:
   embed_max_mb: 20.0

@@ -41,6 +41,25 @@ def mini_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def mini_decoded(mini_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The `mini_run` recording decoded (with its rig bundle), default decode parameters."""
+    from tests.helpers.stage_runs import decode_run
+
+    return decode_run(mini_run, tmp_path_factory.mktemp("mini_decoded") / "decoded")
+
+
+@pytest.fixture(scope="session")
+def mini_synced(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`mini_decoded` clock-synced with the default parameters (strict; events mapped on read), with its truth."""
+    from stages.clock_sync.config import ClockSyncParams
+    from tests.helpers.stage_runs import clock_sync
+
+    out = tmp_path_factory.mktemp("mini_synced") / "synced"
+    assert clock_sync(mini_decoded, mini_run, out, ClockSyncParams(strict=True), mini_run / "truth") == 0
+    return out
+
+
+@pytest.fixture(scope="session")
 def mini_faults_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A short `mini` recording (8 s, seed 0) with the rendered-sensor and message faults."""
     faults = ("lidar_packet_loss", "evt3_time_high_corruption", "dropped_messages")

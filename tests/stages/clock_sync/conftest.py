@@ -11,24 +11,10 @@ import pytest
 from pipeline.shards import ShardSet
 from stages.clock_sync.config import ClockSyncParams
 from stages.simulate import api as sim_api
-from tests.stages.clock_sync.stage_runs import clock_sync, decode_run
+from tests.helpers.stage_runs import clock_sync, decode_run
 
 SYNC20_DURATION_S = 1200.0
 SYNC20_FAULTS = ("spurious_edges", "missed_pps")
-
-
-@pytest.fixture(scope="session")
-def mini_decoded(mini_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The `mini_run` recording decoded (with its rig bundle)."""
-    return decode_run(mini_run, tmp_path_factory.mktemp("mini_decoded") / "decoded")
-
-
-@pytest.fixture(scope="session")
-def mini_synced(mini_run: Path, mini_decoded: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """`mini_decoded` clock-synced with the default parameters (events mapped on read), with its truth."""
-    out = tmp_path_factory.mktemp("mini_synced") / "synced"
-    assert clock_sync(mini_decoded, mini_run, out, ClockSyncParams(strict=True), mini_run / "truth") == 0
-    return out
 
 
 @pytest.fixture(scope="session")

@@ -13,7 +13,7 @@ from pipeline.errors import ConfigError, ShardError
 from pipeline.shards import open_shards
 from stages.clock_sync import api
 from stages.clock_sync.config import ClockSyncParams, CodedPpsParams
-from tests.stages.clock_sync.stage_runs import clock_sync
+from tests.helpers.stage_runs import clock_sync
 
 
 @pytest.fixture(scope="module")

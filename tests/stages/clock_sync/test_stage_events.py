@@ -15,7 +15,7 @@ from stages.clock_sync.api import clock as clock_of
 from stages.clock_sync.api import iter_events_on_main
 from stages.clock_sync.config import ClockSyncParams
 from stages.clock_sync.events_on_main import map_cd_batch
-from tests.stages.clock_sync.stage_runs import clock_sync
+from tests.helpers.stage_runs import clock_sync
 
 
 @pytest.fixture(scope="module")

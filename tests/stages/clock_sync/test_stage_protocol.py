@@ -14,7 +14,7 @@ from pipeline.rig_bundle import load_rig
 from schemas.rig import PpsProtocol
 from stages.clock_sync import api
 from stages.clock_sync.config import ClockSyncParams
-from tests.stages.clock_sync.stage_runs import clock_sync, decode_run
+from tests.helpers.stage_runs import clock_sync, decode_run
 
 OTHER = PpsProtocol(block_s=128, max_code=4, wide_base_ms=30, wide_step_ms=20, split_rise_base_ms=40,
                     split_rise_step_ms=20, trigger_hz=50, trigger_high_ms=10)

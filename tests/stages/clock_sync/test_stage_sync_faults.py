@@ -12,7 +12,7 @@ from pipeline.shards import open_shards
 from schemas.units import NS_PER_MS
 from stages.clock_sync import api
 from stages.clock_sync.config import ClockSyncParams
-from tests.stages.clock_sync.stage_runs import clock_sync, decode_run
+from tests.helpers.stage_runs import clock_sync, decode_run
 
 
 @pytest.fixture(scope="module")
