@@ -43,7 +43,7 @@ def octo(verbose: int) -> None:
 def info(bag: Path) -> None:
     """Print topics, message types, counts, rates, bytes per topic and duration of BAG.
 
-    BAG is a rosbag2 directory (mcap or sqlite3), a .mcap file or a ROS 1 .bag file.
+    BAG is a rosbag2 directory (mcap or sqlite3), a .mcap file, a ROS 1 .bag file or an Ouster .pcap.
     """
     sys.exit(print_bag_info(bag))
 

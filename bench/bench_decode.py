@@ -11,7 +11,10 @@ What it measures (each end-to-end run in its own subprocess, so its peak RSS is 
   beside the `evt3` PyPI decoder on the same packets (best of `--repeat`, warm), and LiDAR scans/s of
   `OusterScanDecoder` alone and of the stream writer (NPZ + index).
 
-Usage: python bench/bench_decode.py [--mini DIR] [--repeat 3]
+- our pcap reader beside ouster-sdk's `PcapPacketSource` on the OS2-128 fixture repeated 50x, whole datagrams and
+  fragmented at MTU 1500 (MB/s; `--pcap-only` runs just this).
+
+Usage: python bench/bench_decode.py [--mini DIR] [--repeat 3] [--pcap-only]
 `--mini` reuses a simulator output directory (`octo simulate --preset mini --duration 8 --seed 0 --out DIR`);
 without it one is generated first (about 1.5 min on 2 cores).
 """
@@ -143,16 +146,72 @@ def _micro(sim_dir: Path, repeat: int) -> list[tuple[str, str]]:
     return rows
 
 
+def _fragmented(payloads: list[bytes], mtu: int = 1500) -> bytes:
+    """A nanosecond big-endian Ethernet pcap, each UDP datagram fragmented at `mtu` (as off a NIC)."""
+    import struct
+
+    out = [struct.pack(">IHHiIII", 0xA1B23C4D, 2, 4, 0, 0, 65535, 1)]
+    step = (mtu - 20) // 8 * 8
+    for ident, payload in enumerate(payloads):
+        t_ns = 10**18 + ident * 1_562_500
+        udp = struct.pack(">HHHH", 7502, 7502 if len(payload) > 48 else 7503, 8 + len(payload), 0) + payload
+        for off in range(0, len(udp), step):
+            chunk = udp[off:off + step]
+            more = off + len(chunk) < len(udp)
+            ip = struct.pack(">BBHHHBBH4s4s", 0x45, 0, 20 + len(chunk), ident & 0xFFFF,
+                             (0x2000 if more else 0) | off // 8, 64, 17, 0, bytes(4), bytes(4)) + chunk
+            eth = b"\xff" * 6 + b"\x02" * 6 + b"\x08\x00" + ip
+            out.append(struct.pack(">IIII", t_ns // 10**9, t_ns % 10**9, len(eth), len(eth)) + eth)
+    return b"".join(out)
+
+
+def _pcap_readers(repeat: int, copies: int = 50) -> list[tuple[str, str]]:
+    """Our pcap reader vs ouster-sdk's PcapPacketSource on the OS2 fixture repeated `copies` times, whole and
+    fragmented at MTU 1500 (the fixture's directory: ../shared/fixtures)."""
+    from ouster.sdk.pcap import PcapPacketSource
+
+    from stages.decode.codecs.ouster_pcap import read_pcap_packets
+
+    fixture = Path(__file__).resolve().parents[1].parent / "shared/fixtures/ouster_os2_128_single"
+    pcap = fixture / "OS-2-128-U1_v2.3.0_1024x10.pcap"
+    if not pcap.is_file():
+        return [("pcap readers", f"skipped: {pcap} not found")]
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_pcap_") as tmp:
+        data = pcap.read_bytes()
+        whole, frag, meta = Path(tmp) / "whole.pcap", Path(tmp) / "frag.pcap", Path(tmp) / "m.json"
+        whole.write_bytes(data[:24] + data[24:] * copies)
+        meta.write_text(pcap.with_suffix(".json").read_text())
+        payloads = [p for _, _, p in read_pcap_packets(pcap)]
+        frag.write_bytes(_fragmented(payloads * copies))
+        (Path(tmp) / "frag.json").write_text(meta.read_text())
+        (Path(tmp) / "whole.json").write_text(meta.read_text())
+        for name, path in (("whole datagrams", whole), ("fragmented, MTU 1500", frag)):
+            mb = path.stat().st_size / 1e6
+            n_ours = sum(1 for _ in read_pcap_packets(path, 7502, 7503))
+            n_sdk = sum(1 for _ in PcapPacketSource(str(path), meta=[str(path.with_suffix(".json"))]))
+            t_ours = _best(lambda p=path: sum(1 for _ in read_pcap_packets(p, 7502, 7503)), repeat)
+            t_sdk = _best(lambda p=path: sum(1 for _ in PcapPacketSource(str(p), meta=[str(p.with_suffix(".json"))])),
+                          repeat)
+            rows.append((f"pcap read, ours ({name}, {mb:.0f} MB, {n_ours} datagrams)", f"{mb / t_ours:.0f} MB/s"))
+            rows.append((f"pcap read, ouster-sdk PcapPacketSource ({n_sdk} datagrams)", f"{mb / t_sdk:.0f} MB/s"))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mini", type=Path, default=None, help="existing simulator output of the mini preset")
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--pcap-only", action="store_true", help="only our pcap reader vs ouster-sdk's")
     parser.add_argument("--worker", nargs=3, metavar=("BAG", "RIG", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         _worker_decode(*args.worker)
         return
-    rows: list[tuple[str, str]] = []
+    rows: list[tuple[str, str]] = _pcap_readers(args.repeat)
+    if args.pcap_only:
+        _print(rows)
+        return
     with tempfile.TemporaryDirectory(prefix="bench_decode_") as tmp:
         tmp_dir = Path(tmp)
         mini = args.mini or _simulate("mini", 8.0, tmp_dir / "mini")
@@ -171,6 +230,10 @@ def main() -> None:
                      f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB, "
                      f"{scans / r['wall_s']:.0f} scans/s and {n_cd / r['wall_s'] / 1e6:.2f} Mev/s end to end"))
         rows += _micro(mini, args.repeat)
+    _print(rows)
+
+
+def _print(rows: list[tuple[str, str]]) -> None:
     width = max(len(k) for k, _ in rows)
     print(f"{'measure':<{width}}  result")
     for key, value in rows:

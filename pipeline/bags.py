@@ -1,10 +1,18 @@
 """Bag access without ROS: rosbag2 directories (MCAP or sqlite3), bare `.mcap` files and ROS 1 `.bag` files.
 
-Reading goes through rosbags' `AnyReader` (indexed, time-ordered, only the chosen topics are read). A damaged
-MCAP (no valid footer or summary, e.g. a recording cut short) cannot be opened that way; it is then read
-sequentially with the `mcap` stream reader: every message in the readable chunks is delivered, in file order
-(which is record order for a recorder), and then `BagTruncatedError` names the file, the byte offset of the
-first unreadable record and how many messages were read.
+Reading goes through rosbags' `AnyReader` (indexed, time-ordered, only the chosen topics are read). Where it
+cannot open a bag:
+
+- a valid MCAP with a schema rosbags cannot parse (`ros2idl` as rosidl writes it, with `#include` lines; an
+  unknown schema or message encoding) is read with the `mcap` indexed reader, each schema parsed on its own
+  (`schema_types`: `ros2msg` with nested `MSG:` sections, `ros2idl` with `IDL:` sections); a topic whose schema
+  still cannot be parsed is listed in `BagReader.unsupported` (topic -> reason) and never delivered;
+- a damaged MCAP (no valid footer or summary, e.g. a recording cut short), ROS 1 `.bag` (cut short, index
+  unreadable) or rosbag2 sqlite3 `.db3` (cut short, malformed pages) is read sequentially: every message in the
+  readable part is delivered, in file order (which is record order for a recorder), and then
+  `BagTruncatedError` (`BagDamagedError` for ROS 1 / sqlite3) names the file, the byte offset of the first
+  unreadable record (-1 for sqlite3) and how many messages were read;
+- an empty (0-byte) storage file is `BagEmptyError` ("empty", never "truncated").
 
 Type definitions embedded in a bag take precedence over ours (`schemas/msg`); where they differ from ours the
 differences are listed in `BagReader.schema_conflicts` (and logged) so that a stage can report them.
@@ -16,6 +24,7 @@ our custom types, deterministically: the same messages give the same bytes.
 from __future__ import annotations
 
 import logging
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,13 +33,14 @@ from typing import Any
 
 import yaml
 from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from pipeline.errors import BagError, BagTruncatedError
@@ -81,6 +91,124 @@ def _storage_files(path: Path) -> list[Path]:
     return [path / rel for rel in info.get("relative_file_paths", [])]
 
 
+# Packet types of other driver versions that carry the same bytes as one of ours: registered under their own
+# names when a typestore lacks them, so that a bag without embedded definitions (rosbag2 sqlite3 before
+# version 8) still deserialises. A bag's embedded definition always wins.
+_ALIAS_DEFINITIONS = {
+    "ouster_ros/msg/PacketMsg": "uint8[] buf",  # ouster-ros for ROS 1, and for ROS 2 before 0.10
+}
+
+
+def _with_aliases(store: Typestore) -> Typestore:
+    missing = {name: text for name, text in _ALIAS_DEFINITIONS.items() if name not in store.fielddefs}
+    for name, text in missing.items():
+        store.register(get_types_from_msg(text, name))
+    return store
+
+
+_IDL_SEPARATOR = "=" * 80 + "\n"
+
+
+class BagEmptyError(BagError):
+    """A bag (storage) file with no bytes at all: nothing was recorded."""
+
+
+class UnsupportedSchemaError(BagError):
+    """An MCAP schema (or message encoding) that cannot be turned into a type: its topic is not decodable."""
+
+
+def schema_types(name: str, encoding: str, data: bytes) -> dict[str, Any]:
+    """The rosbags type definitions an MCAP schema holds (its own type and every nested one).
+
+    `ros2msg`: the concatenated `.msg` text (`MSG: pkg/msg/Type` sections after `===` separators for nested types);
+    `ros2idl`: one IDL document, or `IDL: pkg/msg/Type` sections; the `#include` lines rosidl writes are dropped
+    (the included types are sections of the same schema; rosbags' IDL grammar does not accept them). Anything else
+    raises `UnsupportedSchemaError` naming the encoding.
+    """
+    text = data.decode("utf-8", errors="replace")
+    try:
+        if encoding == "ros2msg":
+            return dict(get_types_from_msg(text, name))
+        if encoding == "ros2idl":
+            sections = text.split(_IDL_SEPARATOR)[1:] if text.startswith(_IDL_SEPARATOR + "IDL: ") else [text]
+            types: dict[str, Any] = {}
+            for section in sections:
+                body = section.split("\n", 1)[1] if section.startswith("IDL: ") else section
+                body = "\n".join(line for line in body.splitlines() if not line.lstrip().startswith("#"))
+                types.update(get_types_from_idl(body))
+            return types
+    except Exception as err:  # rosbags raises its parser's own error types with the grammar position
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise UnsupportedSchemaError(f"schema {name} ({encoding}) could not be parsed: {first[:200]}") from None
+    raise UnsupportedSchemaError(f"schema {name}: encoding {encoding!r} is not supported (ros2msg, ros2idl are)")
+
+
+def _register_types(store: Typestore, types: dict[str, Any]) -> None:
+    """Register `types` in `store`; a type already there (e.g. a Header embedded by several schemas) is kept."""
+    fresh = {k: v for k, v in types.items() if k not in store.fielddefs}
+    if fresh:
+        store.register(fresh)
+
+
+class _McapIndexed:
+    """An MCAP with a valid summary that rosbags cannot open (a schema it cannot parse, e.g. `ros2idl` with the
+    `#include` lines rosidl writes): read with the `mcap` indexed reader, types from the file's own schemas
+    (`schema_types`); a topic whose schema or message encoding cannot be decoded is `unsupported` (topic ->
+    reason), listed with its count, and never delivered."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        with path.open("rb") as f:
+            summary = make_reader(f).get_summary()
+        if summary is None or summary.statistics is None:
+            raise BagError(f"{path}: MCAP without a summary section")
+        self.summary = summary
+        self.statistics = summary.statistics
+        self.typestore = get_typestore(Stores.EMPTY)
+        self.unsupported: dict[str, str] = {}
+        self.msgtypes: dict[int, str] = {}  # channel id -> msgtype of decodable channels
+        parsed: dict[int, str | None] = {}  # schema id -> None (ok) or the reason it is not
+        for cid, channel in sorted(summary.channels.items()):
+            schema = summary.schemas.get(channel.schema_id)
+            if schema is None:
+                self.unsupported[channel.topic] = "the channel has no schema"
+                continue
+            if schema.id not in parsed:
+                try:
+                    _register_types(self.typestore, schema_types(schema.name, schema.encoding, schema.data))
+                    parsed[schema.id] = None
+                except (UnsupportedSchemaError, TypesysError) as err:
+                    parsed[schema.id] = str(err)
+            reason = parsed[schema.id]
+            if reason is None and channel.message_encoding != "cdr":
+                reason = f"message encoding {channel.message_encoding!r} is not supported (cdr is)"
+            if reason is None and schema.name not in self.typestore.fielddefs:
+                reason = f"schema {schema.name} does not define the type {schema.name}"
+            if reason is not None:
+                self.unsupported[channel.topic] = f"{schema.name}: {reason}"
+                log.warning("%s: topic %s is not decodable: %s", path, channel.topic, reason)
+            else:
+                self.msgtypes[cid] = schema.name
+        counts = summary.statistics.channel_message_counts
+        self.topics: dict[str, TopicSummary] = {}
+        for cid, channel in summary.channels.items():
+            schema = summary.schemas.get(channel.schema_id)
+            cur = self.topics.get(channel.topic)
+            n = counts.get(cid, 0) + (cur.count if cur else 0)
+            self.topics[channel.topic] = TopicSummary(channel.topic, schema.name if schema else "", n)
+
+    def messages(self, wanted: set[str] | None) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, log_time_ns, raw CDR) of decodable channels in log-time order."""
+        topics = [c.topic for cid, c in self.summary.channels.items() if cid in self.msgtypes
+                  and (wanted is None or c.topic in wanted)]
+        if not topics:
+            return
+        with self.path.open("rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages(topics=topics, log_time_order=True):
+                if channel.id in self.msgtypes:
+                    yield channel.topic, self.msgtypes[channel.id], message.log_time, message.data
+
+
 class _McapSalvage:
     """Sequential reader of a damaged MCAP file: yields messages until the first unreadable record."""
 
@@ -89,15 +217,17 @@ class _McapSalvage:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.typestore = get_typestore(Stores.EMPTY)
+        self.unsupported: dict[str, str] = {}  # topic -> why its messages cannot be deserialised
 
     def _register(self, channel: Channel) -> None:
         schema = self.schemas.get(channel.schema_id)
-        if (
-            schema is not None
-            and schema.encoding == "ros2msg"
-            and schema.name not in self.typestore.fielddefs
-        ):
-            self.typestore.register(get_types_from_msg(schema.data.decode(), schema.name))
+        if schema is None or schema.name in self.typestore.fielddefs or channel.topic in self.unsupported:
+            return
+        try:
+            _register_types(self.typestore, schema_types(schema.name, schema.encoding, schema.data))
+        except (UnsupportedSchemaError, TypesysError) as err:
+            self.unsupported[channel.topic] = str(err)
+            log.warning("%s: topic %s is not decodable: %s", self.path, channel.topic, err)
 
     def messages(self) -> Iterator[tuple[Channel, Message]]:
         """Yield (channel, message) in file order, then raise BagTruncatedError at the damage (if any)."""
@@ -131,6 +261,231 @@ class _McapSalvage:
         )
 
 
+    def raw(self) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, log_time_ns, CDR bytes) in file order, then `BagTruncatedError` at the damage."""
+        for channel, record in self.messages():
+            schema = self.schemas.get(channel.schema_id)
+            if schema is not None:
+                yield channel.topic, schema.name, record.log_time, record.data
+
+    def deserialize(self, data: bytes, msgtype: str) -> Any:
+        """A message from its CDR bytes, with the file's own types."""
+        return self.typestore.deserialize_cdr(data, msgtype)
+
+
+class BagDamagedError(BagTruncatedError):
+    """A damaged ROS 1 `.bag` or sqlite3 `.db3` (cut short, malformed pages): everything before the damage was
+    delivered. `offset` is the byte offset (ROS 1) or -1 (sqlite3, whose damage is not at one offset)."""
+
+    def __init__(self, path: str, offset: int, messages_read: int, lost: str) -> None:
+        super().__init__(path, offset, messages_read, lost)
+        where = f"at byte offset {offset}" if offset >= 0 else "(sqlite3 database)"
+        BagError.__init__(self, f"{path}: bag is truncated or corrupt {where}: {lost}. {messages_read} messages "
+                                "before the damage were read. Re-copy the recording if possible; otherwise the "
+                                "readable part is usable as is.")
+
+
+def _ros1_msgtype(name: str) -> str:
+    """`sensor_msgs/Imu` -> `sensor_msgs/msg/Imu` (rosbags' ROS 2 style names, as `AnyReader` gives them)."""
+    pkg, _, typ = name.partition("/")
+    return name if "/msg/" in name or not typ else f"{pkg}/msg/{typ}"
+
+
+def _ros1_fields(header: bytes) -> dict[str, bytes]:
+    fields, pos = {}, 0
+    while pos + 4 <= len(header):
+        n = int.from_bytes(header[pos:pos + 4], "little")
+        name, _, value = header[pos + 4:pos + 4 + n].partition(b"=")
+        fields[name.decode("latin-1")] = value
+        pos += 4 + n
+    return fields
+
+
+class _Ros1Salvage:
+    """Sequential reader of a damaged ROS 1 bag (v2.0): the records in file order, chunks decompressed (none,
+    bz2, lz4; a chunk cut short yields the complete records its readable part holds), types from each
+    connection's own message definition. Yields until the damage, then raises `BagDamagedError`."""
+
+    MAGIC = b"#ROSBAG V2.0\n"
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.typestore = get_typestore(Stores.EMPTY)
+        self.unsupported: dict[str, str] = {}
+        self.connections: dict[int, tuple[str, str]] = {}  # conn id -> (topic, msgtype)
+
+    def _connection(self, fields: dict[str, bytes], data: bytes) -> None:
+        conn = int.from_bytes(fields.get("conn", b"\0\0\0\0")[:4], "little")
+        info = _ros1_fields(data)
+        topic = fields.get("topic", info.get("topic", b"")).decode("utf-8", "replace")
+        msgtype = _ros1_msgtype(info.get("type", b"").decode("utf-8", "replace"))
+        self.connections[conn] = (topic, msgtype)
+        if msgtype not in self.typestore.fielddefs and topic not in self.unsupported:
+            try:
+                definition = info.get("message_definition", b"").decode("utf-8", "replace")
+                _register_types(self.typestore, dict(get_types_from_msg(definition, msgtype)))
+            except (TypesysError, Exception) as err:  # rosbags' parser raises its own grammar errors
+                self.unsupported[topic] = f"{msgtype}: message definition could not be parsed ({err})"
+
+    def _records(self, buf: bytes, base: int) -> Iterator[tuple[int, dict[str, bytes], bytes]]:
+        """(offset, header fields, data) of the complete records in `buf`; stops at the first incomplete one."""
+        pos = 0
+        while pos + 4 <= len(buf):
+            hlen = int.from_bytes(buf[pos:pos + 4], "little")
+            if pos + 8 + hlen > len(buf):
+                return
+            dlen = int.from_bytes(buf[pos + 4 + hlen:pos + 8 + hlen], "little")
+            end = pos + 8 + hlen + dlen
+            if end > len(buf):
+                return
+            yield base + pos, _ros1_fields(buf[pos + 4:pos + 4 + hlen]), buf[pos + 8 + hlen:end]
+            pos = end
+
+    @staticmethod
+    def _decompress(compression: bytes, data: bytes) -> bytes:
+        """The chunk's records; for a cut chunk, as much as decompresses."""
+        if compression == b"none":
+            return data
+        if compression == b"bz2":
+            import bz2
+
+            return bz2.BZ2Decompressor().decompress(data)
+        if compression == b"lz4":
+            import lz4.frame
+
+            return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
+        raise ValueError(f"chunk compression {compression!r} is not supported")
+
+    def raw(self) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, log_time_ns, ROS 1 bytes) in file order, then `BagDamagedError` at the damage."""
+        data = self.path.read_bytes()
+        if not data.startswith(self.MAGIC):
+            raise BagError(f"{self.path}: not a ROS 1 bag v2.0 (no '#ROSBAG V2.0' magic)")
+        count, pos, problem = 0, len(self.MAGIC), ""
+        while pos < len(data):
+            records = list(self._records(data[pos:], pos))[:1]
+            if not records:
+                problem = "the record starting there is cut short (recording cut short)"
+                # a chunk cut inside its data: deliver the complete records of its readable part
+                hlen = int.from_bytes(data[pos:pos + 4], "little") if pos + 4 <= len(data) else 0
+                fields = _ros1_fields(data[pos + 4:pos + 4 + hlen]) if pos + 4 + hlen <= len(data) else {}
+                if fields.get("op") == b"\x05":
+                    try:
+                        inner = self._decompress(fields.get("compression", b"none"), data[pos + 8 + hlen:])
+                    except Exception:  # a cut compressed stream may fail outright: nothing more to salvage
+                        inner = b""
+                    for item in self._chunk(inner):
+                        count += 1
+                        yield item
+                break
+            offset, fields, body = records[0]
+            op = fields.get("op", b"")
+            try:
+                if op == b"\x05":
+                    for item in self._chunk(self._decompress(fields.get("compression", b"none"), body)):
+                        count += 1
+                        yield item
+                elif op == b"\x07":
+                    self._connection(fields, body)
+                elif op == b"\x02":
+                    message = self._message(fields, body)
+                    if message is not None:
+                        count += 1
+                        yield message
+            except (ValueError, OSError, EOFError) as err:
+                problem = f"the record there cannot be read ({type(err).__name__}: {err})"
+                break
+            pos = offset + 8 + len(body) + int.from_bytes(data[offset:offset + 4], "little")
+        if problem:
+            raise BagDamagedError(str(self.path), pos, count, problem + "; every message from there on is lost")
+        raise BagDamagedError(str(self.path), pos, count, "the bag's index could not be read, its records could")
+
+    def _chunk(self, buf: bytes) -> Iterator[tuple[str, str, int, bytes]]:
+        for _, fields, body in self._records(buf, 0):
+            if fields.get("op") == b"\x07":
+                self._connection(fields, body)
+            elif fields.get("op") == b"\x02":
+                item = self._message(fields, body)
+                if item is not None:
+                    yield item
+
+    def _message(self, fields: dict[str, bytes], body: bytes) -> tuple[str, str, int, bytes] | None:
+        conn = int.from_bytes(fields.get("conn", b"\0\0\0\0")[:4], "little")
+        if conn not in self.connections:
+            return None
+        t = fields.get("time", b"\0" * 8)
+        t_ns = int.from_bytes(t[:4], "little") * 1_000_000_000 + int.from_bytes(t[4:8], "little")
+        topic, msgtype = self.connections[conn]
+        return topic, msgtype, t_ns, body
+
+    def deserialize(self, data: bytes, msgtype: str) -> Any:
+        """A message from its ROS 1 bytes, with the bag's own types."""
+        return self.typestore.deserialize_ros1(data, msgtype)
+
+
+class _Db3Salvage:
+    """Sequential reader of a damaged rosbag2 sqlite3 file: the rows of `messages` in row order until the first
+    unreadable page, then `BagDamagedError`; types from the file's `message_definitions` table where it has one,
+    else ours."""
+
+    def __init__(self, path: Path, typestore: Typestore) -> None:
+        import sqlite3
+
+        self.path = path
+        self.typestore = typestore
+        self.unsupported: dict[str, str] = {}
+        try:
+            self.db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+            # a file cut short has fewer pages than its header says, which SQLite refuses as corrupt unless the
+            # schema is "writable" (the connection stays read-only): the pages that are there become readable
+            self.db.execute("PRAGMA writable_schema=ON")
+            rows = self.db.execute("SELECT id, name, type FROM topics").fetchall()
+        except sqlite3.DatabaseError as err:
+            raise BagError(f"{path}: damaged sqlite3 bag whose topic table cannot be read ({err})") from None
+        self.topics = {int(i): (str(n), str(t)) for i, n, t in rows}
+        try:
+            defs = self.db.execute(
+                "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions").fetchall()
+        except sqlite3.DatabaseError:
+            defs = []
+        for msgtype, encoding, text in defs:
+            try:
+                types = schema_types(msgtype, encoding, text.encode() if isinstance(text, str) else text)
+                _register_types(self.typestore, types)
+            except (UnsupportedSchemaError, TypesysError):
+                pass  # ours (or none) stays; a type that is still unknown is reported below
+        for topic, msgtype in self.topics.values():
+            if msgtype not in self.typestore.fielddefs:
+                self.unsupported[topic] = f"{msgtype}: no message definition in the bag or ours"
+
+    def raw(self) -> Iterator[tuple[str, str, int, bytes]]:
+        """(topic, msgtype, log_time_ns, CDR bytes) in row order, then `BagDamagedError` at the damage."""
+        import sqlite3
+
+        count = 0
+        try:
+            # row by row: a batch fetch would lose the readable rows of the batch that meets the damage
+            for topic_id, t_ns, data in self.db.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY id"):
+                if int(topic_id) in self.topics:
+                    topic, msgtype = self.topics[int(topic_id)]
+                    count += 1
+                    yield topic, msgtype, int(t_ns), bytes(data)
+        except sqlite3.DatabaseError as err:
+            raise BagDamagedError(str(self.path), -1, count, f"the database is damaged ({err}); the messages in "
+                                  "its unreadable pages are lost") from None
+        finally:
+            self.db.close()
+        raise BagDamagedError(str(self.path), -1, count, "the database could not be opened indexed; every row of "
+                              "its messages table was read")
+
+    def deserialize(self, data: bytes, msgtype: str) -> Any:
+        """A message from its CDR bytes."""
+        return self.typestore.deserialize_cdr(data, msgtype)
+
+
+_Salvage = _McapSalvage | _Ros1Salvage | _Db3Salvage
+
+
 class BagReader:
     """Read a recording: rosbag2 directory (mcap or sqlite3 storage), bare `.mcap`, or ROS 1 `.bag`.
 
@@ -148,9 +503,10 @@ class BagReader:
                 f"{self.path}: unsupported bag file type {self.path.suffix!r}. Pass a rosbag2 directory "
                 "(with metadata.yaml), a .mcap file or a ROS 1 .bag file."
             )
-        self.default_typestore = typestore or rig_typestore()
+        self.default_typestore = _with_aliases(typestore or rig_typestore())
         self._reader: AnyReader | None = None
-        self._salvage: _McapSalvage | None = None
+        self._salvage: _Salvage | None = None
+        self._indexed: _McapIndexed | None = None
         self.schema_conflicts: dict[str, list[str]] = {}
 
     # -- opening -------------------------------------------------------------------------------------------
@@ -163,6 +519,15 @@ class BagReader:
     ) -> None:
         self.close()
 
+    def check_not_empty(self) -> None:
+        """`BagEmptyError` when a storage file of the bag has no bytes at all (nothing was recorded)."""
+        empty = [p for p in self._storage() if p.is_file() and p.stat().st_size == 0]
+        if empty:
+            raise BagEmptyError(f"{empty[0]}: the bag file is empty (0 bytes): nothing was recorded in it")
+
+    def _storage(self) -> list[Path]:
+        return [self.path] if self.path.is_file() else _storage_files(self.path)
+
     def _mcap_files(self) -> list[Path]:
         if self.path.is_file():
             return [self.path] if self.path.suffix == ".mcap" else []
@@ -172,17 +537,31 @@ class BagReader:
         """Open the bag; a damaged MCAP switches to sequential salvage reading (see module docstring)."""
         if self.path.is_dir():
             _storage_files(self.path)  # a clear error when metadata.yaml is missing
+        self.check_not_empty()
         try:
             reader = AnyReader([self.path], default_typestore=self.default_typestore)
             reader.open()
-        except AnyReaderError as err:
+        except (AnyReaderError, KeyError, ValueError, AssertionError) as err:  # rosbags: KeyError on an unknown
+            # schema / message encoding, AssertionError on an unexpected IDL header
             mcaps = self._mcap_files()
+            others = [] if mcaps else [p for p in self._storage() if p.suffix in (".bag", ".db3")]
+            if len(others) == 1 and others[0].is_file():
+                log.warning("%s: cannot be opened indexed (%s); reading it sequentially to salvage it",
+                            self.path, str(err).splitlines()[0] if str(err) else err)
+                self._salvage = (_Ros1Salvage(others[0]) if others[0].suffix == ".bag"
+                                 else _Db3Salvage(others[0], self.default_typestore))
+                return
             if len(mcaps) != 1:
                 raise BagError(f"{self.path}: cannot open bag: {err}") from None
-            log.warning(
-                "%s: cannot be opened indexed (%s); reading it sequentially to salvage it", self.path, err
-            )
-            self._salvage = _McapSalvage(mcaps[0])
+            try:
+                self._indexed = _McapIndexed(mcaps[0])
+            except (McapError, BagError, EOFError, ValueError, KeyError, struct.error) as why:
+                log.warning("%s: cannot be opened indexed (%s; %s); reading it sequentially to salvage it",
+                            self.path, str(err).splitlines()[0] if str(err) else err, why)
+                self._salvage = _McapSalvage(mcaps[0])
+                return
+            log.warning("%s: rosbags cannot open it (%s); read with the mcap reader, its schemas parsed one by one",
+                        self.path, str(err).splitlines()[0] if str(err) else err)
             return
         self._reader = reader
         self._check_definitions(reader.connections)
@@ -193,6 +572,7 @@ class BagReader:
             self._reader.close()
             self._reader = None
         self._salvage = None
+        self._indexed = None
 
     def _check_definitions(self, connections: Iterable[Connection]) -> None:
         for conn in connections:
@@ -226,8 +606,18 @@ class BagReader:
 
     # -- reading -------------------------------------------------------------------------------------------
     @property
+    def unsupported(self) -> dict[str, str]:
+        """Topic -> why its messages cannot be deserialised (a schema that does not parse, an unknown schema or
+        message encoding); such topics are listed in `topics` but `messages()` never delivers them."""
+        if self._indexed is not None:
+            return dict(self._indexed.unsupported)
+        return dict(self._salvage.unsupported) if self._salvage is not None else {}
+
+    @property
     def topics(self) -> dict[str, TopicSummary]:
         """Topic name -> summary (type, count, record-time range), from the bag index."""
+        if self._indexed is not None:
+            return dict(sorted(self._indexed.topics.items()))
         reader = self._require()
         out: dict[str, TopicSummary] = {}
         for name, info in sorted(reader.topics.items()):
@@ -237,11 +627,15 @@ class BagReader:
     @property
     def start_ns(self) -> int:
         """Record time of the first message (int64 ns)."""
+        if self._indexed is not None:
+            return int(self._indexed.statistics.message_start_time)
         return self._require().start_time
 
     @property
     def end_ns(self) -> int:
         """Record time just after the last message (int64 ns)."""
+        if self._indexed is not None:
+            return int(self._indexed.statistics.message_end_time) + 1
         return self._require().end_time
 
     def messages(self, topics: Iterable[str] | None = None, raw: bool = True) -> Iterator[BagMessage]:
@@ -254,6 +648,11 @@ class BagReader:
         wanted = None if topics is None else set(topics)
         if self._salvage is not None:
             yield from self._salvage_messages(wanted, raw)
+            return
+        if self._indexed is not None:
+            store = self._indexed.typestore
+            for topic, msgtype, t_ns, data in self._indexed.messages(wanted):
+                yield BagMessage(topic, msgtype, t_ns, data if raw else store.deserialize_cdr(data, msgtype))
             return
         reader = self._require()
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
@@ -268,20 +667,18 @@ class BagReader:
 
     def _salvage_messages(self, wanted: set[str] | None, raw: bool) -> Iterator[BagMessage]:
         assert self._salvage is not None
-        store = self._salvage.typestore
-        for channel, record in self._salvage.messages():
-            if wanted is not None and channel.topic not in wanted:
+        salvage = self._salvage
+        for topic, msgtype, t_ns, data in salvage.raw():
+            if (wanted is not None and topic not in wanted) or topic in salvage.unsupported:
                 continue
-            schema = self._salvage.schemas[channel.schema_id]
-            payload: Any = record.data
-            if not raw:
-                payload = store.deserialize_cdr(record.data, schema.name)
-            yield BagMessage(channel.topic, schema.name, record.log_time, payload)
+            yield BagMessage(topic, msgtype, t_ns, data if raw else salvage.deserialize(data, msgtype))
 
     def deserialize(self, data: bytes, msgtype: str) -> Any:
         """Deserialise one raw message of `msgtype` with the bag's definitions."""
         if self._salvage is not None:
-            return self._salvage.typestore.deserialize_cdr(data, msgtype)
+            return self._salvage.deserialize(data, msgtype)
+        if self._indexed is not None:
+            return self._indexed.typestore.deserialize_cdr(data, msgtype)
         return self._require().deserialize(data, msgtype)
 
     def scan_topics(self) -> dict[str, TopicStats]:

@@ -17,8 +17,8 @@ STAGE = Stage(
     inputs=(
         StageInput("bag", "rosbag2 directory, .mcap, ROS 1 .bag, or Ouster .pcap", "raw", "bag"),
         StageInput("rig", "rig bundle directory (rig.yaml)", "raw", "rig", required=False),
-        StageInput("metadata", "Ouster metadata JSON (default: the rig's, or the .json beside a .pcap)",
-                   required=False),
+        StageInput("metadata", "Ouster metadata JSON (default: the bag's own */metadata topic, else the rig's "
+                   "file; for a .pcap the .json beside it)", required=False),
     ),
     output="decoded",
     run=lazy_run("stages.decode.stage"),

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -40,9 +40,10 @@ from stages.decode.writers.video import VIDEO_FILE
 
 __all__ = [
     "LIDAR_METADATA_FILE", "VIDEO_FILE", "DecodedVideo", "LidarScan", "PixelFormat", "iter_cd_events",
-    "iter_lidar_scans", "lidar_imu", "lidar_metadata", "lidar_metadata_json", "lidar_scan_count",
-    "lidar_scan_index", "lidar_sensor_info", "open_decoded", "read_can_frames", "read_can_signals",
-    "read_lidar_scan", "read_triggers", "scan_name", "streams_of_type", "video_path",
+    "iter_lidar_scans", "lidar_fields", "lidar_imu", "lidar_metadata", "lidar_metadata_json", "lidar_returns",
+    "lidar_scan_count", "lidar_scan_index", "lidar_sensor_info", "open_decoded", "read_can_frames",
+    "read_can_signals", "read_lidar_fields", "read_lidar_scan", "read_triggers", "scan_name", "streams_of_type",
+    "video_path"
 ]
 
 Decoded = ShardSet | str | Path
@@ -128,23 +129,33 @@ class DecodedVideo:
 @dataclass(frozen=True, eq=False)
 class LidarScan:
     """One decoded Ouster scan (`<stream>/scans/scan_<NNNNNN>.npz`), STAGGERED as the sensor reports it
-    (`ouster.sdk.core.destagger(lidar_sensor_info(...), a)` to view).
+    (`ouster.sdk.core.destagger(lidar_sensor_info(...), a)` to view), seen through one return.
 
-    Pixels (H, W): `range_mm` uint32 (0 = no return), `signal` uint16, `reflectivity` uint8, `nir` uint16.
-    Columns (W,): `t_dev_ns` int64 sensor clock (0 for missing columns), `status` uint32 (bit 0 = valid),
-    `measurement_id` uint16. `frame_id`: the sensor's (wraps at 65536); `complete`: every column valid.
+    Pixels (H, W) of return `return_` (1 = first/strongest, the default; 2 = the second return of a dual-return
+    profile): `range_mm` uint32 (0 = no return), `signal` uint16, `reflectivity` uint8; `nir` uint16 (one per
+    pixel, shared by both returns). `signal`, `reflectivity`, `nir` are None when the profile does not carry them
+    (e.g. RNG15_RFL8_NIR8 has no signal). Columns (W,): `t_dev_ns` int64 sensor clock (0 for missing columns),
+    `status` uint32 (bit 0 = valid), `measurement_id` uint16. `frame_id`: the sensor's (wraps at 65536);
+    `complete`: every column valid. `fields`: every pixel member of the scan file, both returns
+    (`range_mm`, `range2_mm`, `flags`, ...; see `lidar_fields`).
     """
 
     scan: int
     frame_id: int
     complete: bool
     range_mm: np.ndarray
-    signal: np.ndarray
-    reflectivity: np.ndarray
-    nir: np.ndarray
+    signal: np.ndarray | None
+    reflectivity: np.ndarray | None
+    nir: np.ndarray | None
     t_dev_ns: np.ndarray
     status: np.ndarray
     measurement_id: np.ndarray
+    return_: int = 1
+    fields: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+_COLUMN_MEMBERS = ("t_dev_ns", "status", "measurement_id", "frame_id", "complete")
+_RETURN_SUFFIX = {1: "", 2: "2"}
 
 
 def lidar_metadata_json(decoded: Decoded, stream: str) -> str:
@@ -176,19 +187,49 @@ def lidar_scan_count(decoded: Decoded, stream: str) -> int:
     return len(open_decoded(decoded).streams[f"{stream}/{LIDAR_SCANS}"]["files"])
 
 
-def read_lidar_scan(decoded: Decoded, stream: str, scan: int) -> LidarScan:
-    """Scan number `scan` (0-based, decode order = row `scan` of `lidar_scan_index`)."""
-    d = open_decoded(decoded).npz(f"{stream}/{LIDAR_SCANS}", scan_name(scan))
+def lidar_fields(decoded: Decoded, stream: str) -> list[str]:
+    """The pixel members of the stream's scan files (`range_mm`, `signal`, `reflectivity`, `nir`, `flags`,
+    `range2_mm`, ...: what its packet profile carries), from the manifest."""
+    info = open_decoded(decoded).streams.get(stream, {}).get("info", {})
+    return list(info.get("fields", ["range_mm", "signal", "reflectivity", "nir"]))
+
+
+def lidar_returns(decoded: Decoded, stream: str) -> int:
+    """Returns per pixel of the stream: 2 for a dual-return profile, else 1."""
+    return int(open_decoded(decoded).streams.get(stream, {}).get("info", {}).get("returns", 1))
+
+
+def read_lidar_scan(decoded: Decoded, stream: str, scan: int, return_: int = 1) -> LidarScan:
+    """Scan number `scan` (0-based, decode order = row `scan` of `lidar_scan_index`), seen through return
+    `return_` (1 = first, the default; 2 = second return of a dual-return profile, a `ShardError` otherwise)."""
+    shards = open_decoded(decoded)
+    if return_ not in _RETURN_SUFFIX:
+        raise ShardError(f"{shards.directory}/{stream}: return_={return_!r}; an Ouster pixel has return 1 or 2")
+    d = shards.npz(f"{stream}/{LIDAR_SCANS}", scan_name(scan))
+    pixels = {k: v for k, v in d.items() if k not in _COLUMN_MEMBERS}
+    suffix = _RETURN_SUFFIX[return_]
+    range_key = f"range{suffix}_mm"
+    if range_key not in pixels:
+        what = "a second return (single-return profile)" if return_ == 2 else "a range field"
+        raise ShardError(f"{shards.directory}/{stream}: scan {scan} has no {what}; its members are "
+                         f"{sorted(pixels)} (read them with read_lidar_fields)")
     return LidarScan(scan=int(scan), frame_id=int(d["frame_id"]), complete=bool(d["complete"]),
-                     range_mm=d["range_mm"], signal=d["signal"], reflectivity=d["reflectivity"], nir=d["nir"],
-                     t_dev_ns=d["t_dev_ns"], status=d["status"], measurement_id=d["measurement_id"])
+                     range_mm=pixels[range_key], signal=pixels.get(f"signal{suffix}"),
+                     reflectivity=pixels.get(f"reflectivity{suffix}"), nir=pixels.get("nir"),
+                     t_dev_ns=d["t_dev_ns"], status=d["status"], measurement_id=d["measurement_id"],
+                     return_=return_, fields=pixels)
 
 
-def iter_lidar_scans(decoded: Decoded, stream: str) -> Iterator[LidarScan]:
-    """Every scan of the stream in decode order, one at a time (bounded memory)."""
+def read_lidar_fields(decoded: Decoded, stream: str, scan: int) -> dict[str, np.ndarray]:
+    """Every member of scan `scan`'s file: the pixel fields of its profile and the column arrays."""
+    return open_decoded(decoded).npz(f"{stream}/{LIDAR_SCANS}", scan_name(scan))
+
+
+def iter_lidar_scans(decoded: Decoded, stream: str, return_: int = 1) -> Iterator[LidarScan]:
+    """Every scan of the stream in decode order, one at a time (bounded memory), through return `return_`."""
     shards = open_decoded(decoded)
     for scan in range(lidar_scan_count(shards, stream)):
-        yield read_lidar_scan(shards, stream, scan)
+        yield read_lidar_scan(shards, stream, scan, return_)
 
 
 def lidar_imu(decoded: Decoded, stream: str) -> pa.Table | None:

@@ -180,8 +180,9 @@ class Dispatcher:
         if handler is None:
             found = self.lidar_metadata(route)
             if found is None:
-                handler = SkippedStream(route.stream, "no_metadata", "no Ouster metadata JSON: pass --rig with the "
-                                        "sensor's metadata file or --metadata", self.params)
+                handler = SkippedStream(route.stream, "no_metadata", "no Ouster metadata JSON: the bag has no "
+                                        "`*/metadata` String topic; pass --metadata with the sensor's metadata JSON "
+                                        "(or --rig whose LiDAR sensor names one)", self.params)
             else:
                 try:
                     handler = LidarStream(self.shards, self.params, route.stream, found[0], found[1])

@@ -8,7 +8,8 @@ manifest and skipped, never deserialised. Stream names:
   key (`extra_topics: {time_status: /ouster_time_status}` -> `lidar/time_status/`). Bag topics the rig does
   not name are decoded as without a rig;
 - without one, a topic's stream is its name with the leading "/" dropped and "/" replaced by "."
-  (`/event_camera/events` -> `event_camera.events`).
+  (`/event_camera/events` -> `event_camera.events`); the Ouster packet topics of one namespace share the
+  stream named after its lidar topic (`/ouster/lidar_packets` and `/ouster/imu_packets` -> `ouster.lidar_packets`).
 
 Camera metadata (ImageMetaData) is joined into a video stream's frame table: with a rig, the camera sensor's
 extra topic of that type; without, the ImageMetaData topic whose namespace contains the video topic
@@ -24,7 +25,8 @@ from schemas.rig import SensorSpec
 
 KIND_BY_MSGTYPE = {
     "event_camera_msgs/msg/EventPacket": "events",
-    "ouster_sensor_msgs/msg/PacketMsg": "lidar_packets",
+    "ouster_sensor_msgs/msg/PacketMsg": "lidar_packets",  # ouster-ros 0.10+ (ROS 2)
+    "ouster_ros/msg/PacketMsg": "lidar_packets",  # ouster-ros (ROS 1, and ROS 2 before 0.10): the same `uint8[] buf`
     "ffmpeg_image_transport_msgs/msg/FFMPEGPacket": "video",
     "flir_camera_msgs/msg/ImageMetaData": "image_meta",
     "sensor_msgs/msg/Imu": "imu",
@@ -100,6 +102,7 @@ class TopicRouter:
                     self._rig_topics[topic] = (name, spec, key)
         self._used = {name for name, _, _ in self._rig_topics.values()}
         self._by_topic: dict[str, Route] = {}
+        self._lidar_by_namespace: dict[str, str] = {}  # namespace -> stream of its Ouster packet topics (no rig)
 
     @property
     def rig_topics(self) -> dict[str, str]:
@@ -117,11 +120,20 @@ class TopicRouter:
             sensor, spec, key = self._rig_topics[topic]
             table = DEFAULT_TABLE[kind] if key is None else key
             route = Route(topic, msgtype, kind, sensor, table, sensor, spec)
+        elif kind == "lidar_packets" and _namespace(topic) in self._lidar_by_namespace:
+            # the lidar and IMU packet topics of one Ouster driver (`<ns>/lidar_packets`, `<ns>/imu_packets`) are
+            # one sensor: one stream, one decoder
+            route = Route(topic, msgtype, kind, self._lidar_by_namespace[_namespace(topic)], DEFAULT_TABLE[kind])
         else:
-            stream = topic_stream_name(topic)
+            name = topic
+            if kind == "lidar_packets" and topic.rsplit("/", 1)[-1] == "imu_packets":
+                name = _namespace(topic) + "/lidar_packets"
+            stream = topic_stream_name(name)
             while stream in self._used:
                 stream += "_"
             self._used.add(stream)
+            if kind == "lidar_packets":
+                self._lidar_by_namespace[_namespace(topic)] = stream
             route = Route(topic, msgtype, kind, stream, DEFAULT_TABLE[kind])
         self._by_topic[topic] = route
         return route

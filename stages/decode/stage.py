@@ -10,8 +10,12 @@ input summary (topics, unknown types, truncation, missing rig topics) and `qa.in
 
 Policy on bad input (nothing crashes, nothing disappears silently):
 
-- a truncated/corrupt MCAP: everything readable is decoded; the truncation (byte offset, messages read) is
-  recorded;
+- a truncated/corrupt MCAP, ROS 1 bag or sqlite3 file: everything readable is decoded; the truncation (byte
+  offset, messages read) is recorded; an empty (0-byte) bag or pcap is recorded as "empty"; a pcap cut inside a
+  record, snap-length cuts and lost IPv4 fragments are recorded with counts;
+- a topic whose schema cannot be parsed or whose message encoding is not CDR (`qa.unsupported_topics`), event
+  packets of another encoding than EVT3 (counted per encoding), a bag with no decodable stream, an Ouster stream
+  whose packets all fail (wrong metadata, serial or init id: no scan) are input damage with counts;
 - a malformed message (undeserialisable, wrong packet size, odd EVT3 byte count, undecodable HEVC packet) is
   skipped and counted with its topic and index; corrupt EVT3 time spans are quarantined (`<stream>/quarantine/`);
 - a sensor of the rig whose topic is absent from the bag, and a rig topic whose type differs, are warnings;
@@ -24,6 +28,7 @@ bundle that does not parse, an unreadable pcap) raise `OctoError`.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from fractions import Fraction
 from pathlib import Path
@@ -31,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.bags import BagReader
+from pipeline.bags import BagEmptyError, BagReader
 from pipeline.config import to_jsonable
 from pipeline.errors import BagTruncatedError, ConfigError
 from pipeline.progress import progress
@@ -39,10 +44,10 @@ from pipeline.rig_bundle import RigBundle, load_rig
 from pipeline.shards import ShardWriter
 from pipeline.stage_contract import StageInputs
 from stages.decode import STAGE
-from stages.decode.codecs.ouster_pcap import metadata_beside, read_pcap_packets
+from stages.decode.codecs.ouster_pcap import PcapReadReport, metadata_beside, read_pcap_packets
 from stages.decode.dispatcher import Dispatcher
 from stages.decode.params import DecodeParams
-from stages.decode.router import Route, TopicRouter
+from stages.decode.router import KIND_BY_MSGTYPE, Route, TopicRouter
 from stages.decode.writers.lidar import LidarStream
 from stages.decode.writers.protocol import StreamReport
 
@@ -120,24 +125,36 @@ class _Session:
         return Fraction(1, int(hz))
 
     def _lidar_metadata(self, route: Route, pcap: Path | None = None) -> tuple[str, str] | None:
-        """(JSON text, source) for a LiDAR route: --metadata, the rig's file, the pcap's neighbour, the bag."""
+        """(JSON text, source) for a LiDAR route: `--metadata` (an explicit override), else the bag's own metadata
+        topic (what the driver published for this very recording), else the rig's file, else the pcap's
+        neighbour; None when there is none (the stream is then reported as not decoded)."""
+        bag_topic = self._bag_metadata_topic(route) if pcap is None else None
         if self.metadata_json is not None:
-            return self.metadata_json.read_text(), str(self.metadata_json)
+            text = self.metadata_json.read_text()
+            if bag_topic is not None and self._bag_metadata[bag_topic].strip() != text.strip():
+                self.shards.warn(f"{route.stream}: --metadata {self.metadata_json} used, although the bag's own "
+                                 f"metadata topic {bag_topic} differs from it")
+            return text, str(self.metadata_json)
+        if bag_topic is not None:
+            return self._bag_metadata[bag_topic], f"bag topic {bag_topic}"
         if route.spec is not None and route.spec.metadata and self.rig is not None:
             path = self.rig.file(route.spec.metadata)
             return path.read_text(), str(path)
         if pcap is not None:
             path = metadata_beside(pcap)
             return path.read_text(), str(path)
-        if self._bag_metadata:
-            namespace = route.topic.rsplit("/", 1)[0] + "/"
-            topic = next((t for t in sorted(self._bag_metadata) if t.startswith(namespace)), min(self._bag_metadata))
-            return self._bag_metadata[topic], f"bag topic {topic}"
         return None
+
+    def _bag_metadata_topic(self, route: Route) -> str | None:
+        """The bag's metadata topic for a LiDAR route: the one in its namespace, else the first."""
+        if not self._bag_metadata:
+            return None
+        namespace = route.topic.rsplit("/", 1)[0] + "/"
+        return next((t for t in sorted(self._bag_metadata) if t.startswith(namespace)), min(self._bag_metadata))
 
     def _read_bag_metadata(self, bag: BagReader, topics: dict[str, str]) -> None:
         """First message of each String topic named `*/metadata`, when the bag has LiDAR packets."""
-        if "ouster_sensor_msgs/msg/PacketMsg" not in topics.values():
+        if not any(KIND_BY_MSGTYPE.get(m) == "lidar_packets" for m in topics.values()):
             return
         wanted = [t for t, m in topics.items() if m == METADATA_MSGTYPE and t.endswith("metadata")]
         for topic in wanted:
@@ -147,11 +164,17 @@ class _Session:
 
     # -------------------------------------------------------------------------------------------- passes
     def decode_bag(self, path: Path) -> None:
-        """The one pass over a bag (indexed; sequential salvage for a damaged MCAP)."""
+        """The one pass over a bag (indexed; sequential salvage for a damaged MCAP, ROS 1 bag or sqlite3 file)."""
         self.qa["input"] = _input_summary(path)
+        try:
+            BagReader(path).check_not_empty()
+        except BagEmptyError as err:
+            self.qa["input"]["empty"] = True
+            self._damage(str(err))
+            return
         with BagReader(path) as bag:
             topics: dict[str, str] = {}
-            self.qa["input"]["read"] = "sequential salvage (damaged MCAP)" if bag.is_salvage else "indexed"
+            self.qa["input"]["read"] = "sequential salvage (damaged bag)" if bag.is_salvage else "indexed"
             if not bag.is_salvage:
                 summary = bag.topics
                 topics = {t: s.msgtype for t, s in summary.items()}
@@ -170,13 +193,22 @@ class _Session:
                 self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
                                          "lost": err.lost}
                 self._damage(f"bag truncated: {err}")
+            unsupported = bag.unsupported
+            if unsupported:
+                self.qa["unsupported_topics"] = {}
+                for topic, reason in sorted(unsupported.items()):
+                    count = self.qa["input"].get("topics", {}).get(topic, {}).get("messages")
+                    self.qa["unsupported_topics"][topic] = {"reason": reason, "messages": count}
+                    n = "its messages" if count is None else f"its {count} message(s)"
+                    self._damage(f"topic {topic}: not decodable ({reason}); {n} skipped")
             if bag.schema_conflicts:
                 self.qa["schema_conflicts"] = bag.schema_conflicts
                 for msgtype, diffs in bag.schema_conflicts.items():
                     self.shards.warn(f"the bag's definition of {msgtype} differs from ours (the bag's is used): "
                                      + "; ".join(diffs))
         listed = self.qa["input"].get("topics", {})
-        unknown = {t: dict(listed[t]) for t, m in topics.items() if not self.router.route(t, m)}
+        unknown = {t: dict(listed[t]) for t, m in topics.items()
+                   if not self.router.route(t, m) and t not in self.qa.get("unsupported_topics", {})}
         self.qa["unknown_topics"] = dict(sorted((unknown | dispatcher.unknown).items()))
         self._check_rig(dispatcher.topics)
         for line in dispatcher.warnings:
@@ -185,6 +217,13 @@ class _Session:
             self._damage(f"{stream}: decoding stopped: {error}")
         self.reports = dispatcher.finish()
         self.routes = dispatcher.routes
+        not_decoded = {t: e for t, e in self.qa["unknown_topics"].items() if t not in self._bag_metadata}
+        if not_decoded:  # (an Ouster metadata topic was read for its JSON)
+            self.shards.warn("topics of types decode does not know, not decoded: " + ", ".join(
+                f"{t} ({e['msgtype']}, {e['messages']} messages)" for t, e in not_decoded.items()))
+        if not self.reports:
+            seen = ", ".join(f"{t} ({m})" for t, m in sorted(dispatcher.topics.items())) or "none"
+            self._damage(f"{path}: no decodable stream in the bag (topics: {seen})")
 
     def decode_pcap(self, path: Path) -> None:
         """LiDAR only: every UDP datagram of an Ouster pcap, in file order, capture time as record time."""
@@ -200,10 +239,18 @@ class _Session:
         lidar.topic_log(topic, route.msgtype)
         cfg = lidar.decoder.info.config
         ports = [p if p else None for p in (cfg.udp_port_lidar, cfg.udp_port_imu)]
+        report = PcapReadReport()
         packets = read_pcap_packets(path, ports[0], ports[1], self.params.pcap_fragment_timeout_ns,
-                                    self.params.pcap_max_pending_datagrams)
+                                    self.params.pcap_max_pending_datagrams, report=report)
         for index, (t_ns, _port, payload) in enumerate(progress(packets, desc=f"decode {path.name}", unit="pkt")):
             lidar.add_packet(topic, index, t_ns, np.frombuffer(payload, dtype=np.uint8))
+        self.qa["pcap"] = dataclasses.asdict(report) | {"empty": report.empty}
+        for line in report.damage():
+            self._damage(line)
+        if not report.empty and report.records and not report.datagrams:
+            self._damage(f"{path}: {report.records} record(s) but no UDP datagram to the metadata's ports "
+                         f"{[p for p in ports if p]} ({report.other_ports} to other ports, {report.not_udp_ipv4} "
+                         "not UDP/IPv4); check --metadata")
         self.reports = {stream: lidar.finish()}
         self.routes = {stream: [route]}
 
@@ -274,11 +321,42 @@ def _stream_damage(stream: str, report: StreamReport) -> list[str]:
     if quarantine and (quarantine["cd_events"] or quarantine["triggers"]):
         lines.append(f"{stream}: {quarantine['cd_events']} CD events and {quarantine['triggers']} triggers "
                      f"quarantined ({quarantine['by_reason']}), sensor time range {quarantine['t_us_range']}")
-    decoder = report.info.get("decoder")
-    if decoder and decoder["dropped_packets"]:
-        lines.append(f"{stream}: {decoder['dropped_packets']} LiDAR packet(s) missing inside the stream; "
-                     f"incomplete frames {decoder['incomplete_frame_ids'][:10]}")
-    if decoder and decoder["init_id_mismatch_packets"]:
-        lines.append(f"{stream}: {decoder['init_id_mismatch_packets']} LiDAR packet(s) with another init_id "
-                     f"(first at {decoder['init_id_mismatch_first_index']}) skipped")
+    lines += _lidar_damage(stream, report.info)
+    return lines
+
+
+def _lidar_damage(stream: str, info: dict[str, Any]) -> list[str]:
+    """The damage lines of an Ouster stream (from its decoder stats): every packet not in a scan is named."""
+    d = info.get("decoder")
+    if d is None:
+        return []
+    lines = []
+    verb = "decoded anyway (soft_id_check)" if d["mismatched_packets_decoded"] else "skipped"
+    if d["dropped_packets"]:
+        lines.append(f"{stream}: {d['dropped_packets']} LiDAR packet(s) missing inside the stream; "
+                     f"incomplete frames {d['incomplete_frame_ids'][:10]}")
+    if d["init_id_mismatch_packets"]:
+        seen = sorted(d["init_id_mismatch_values"])[:5]
+        lines.append(f"{stream}: {d['init_id_mismatch_packets']} LiDAR packet(s) with init_id {seen}, the metadata "
+                     f"says {info.get('init_id')} (first at {d['init_id_mismatch_first_index']}): {verb}")
+    if d["prod_sn_mismatch_packets"]:
+        lines.append(f"{stream}: {d['prod_sn_mismatch_packets']} LiDAR packet(s) with another serial than the "
+                     f"metadata's {info.get('serial')} (first at {d['prod_sn_mismatch_first_index']}): {verb}")
+    if d["late_packets"]:
+        lines.append(f"{stream}: {d['late_packets']} LiDAR packet(s) of an already written frame dropped (late)")
+    if d["frame_id_restarts"]:
+        lines.append(f"{stream}: the LiDAR frame id went backwards {d['frame_id_restarts']} time(s) (sensor "
+                     "restart or concatenated recordings)")
+    if d["imu_packets_not_decoded"]:
+        lines.append(f"{stream}: {d['imu_packets_not_decoded']} Ouster IMU packet(s) counted, not decoded "
+                     "(IMU profile other than LEGACY)")
+    if not d["packets"]:
+        lines.append(f"{stream}: no LiDAR packet in the input")
+    elif not d["scans"] and d["packets"] > d["imu_packets"]:
+        sizes = dict(list(d["malformed_sizes"].items())[:5])
+        lines.append(f"{stream}: {d['packets']} packet(s) but no LiDAR scan decoded (profile "
+                     f"{info.get('udp_profile_lidar')}: {d['lidar_packets']} lidar packets accepted, "
+                     f"{d['malformed_packets']} of another size {sizes}, {d['init_id_mismatch_packets']} init_id and "
+                     f"{d['prod_sn_mismatch_packets']} serial mismatches); check that the metadata JSON belongs to "
+                     "this recording")
     return lines

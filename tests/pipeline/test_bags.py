@@ -285,3 +285,200 @@ def test_fixture_counts_through_octo_info(fixtures_dir: Path) -> None:
     counts = {ln.split()[0]: int(ln.split()[2]) for ln in result.output.splitlines() if ln.startswith("/")}
     assert counts == ROS1_COUNTS
     assert "duration:  395.3" in result.output
+
+
+# ------------------------------------------------------------------ schema encodings (ros2idl, nested ros2msg)
+_EVENT_PACKET_IDL = """================================================================================
+IDL: event_camera_msgs/msg/EventPacket
+// generated from rosidl_adapter/resource/msg.idl.em
+#include "std_msgs/msg/Header.idl"
+
+module event_camera_msgs {
+  module msg {
+    @verbatim (language="comment", text=
+      "one packet of events")
+    struct EventPacket {
+      std_msgs::msg::Header header;
+      uint32 height;
+      uint32 width;
+      uint64 seq;
+      uint64 time_base;
+      string encoding;
+      boolean is_bigendian;
+      sequence<uint8> events;
+    };
+  };
+};
+================================================================================
+IDL: std_msgs/msg/Header
+#include "builtin_interfaces/msg/Time.idl"
+
+module std_msgs {
+  module msg {
+    struct Header {
+      builtin_interfaces::msg::Time stamp;
+      string frame_id;
+    };
+  };
+};
+================================================================================
+IDL: builtin_interfaces/msg/Time
+module builtin_interfaces {
+  module msg {
+    struct Time {
+      int32 sec;
+      uint32 nanosec;
+    };
+  };
+};
+"""
+_EVENT_PACKET_MSG = """std_msgs/Header header
+uint32 height
+uint32 width
+uint64 seq
+uint64 time_base
+string encoding
+bool is_bigendian
+uint8[] events
+================================================================================
+MSG: std_msgs/Header
+builtin_interfaces/Time stamp
+string frame_id
+================================================================================
+MSG: builtin_interfaces/Time
+int32 sec
+uint32 nanosec
+"""
+
+
+def write_schema_mcap(path: Path, encoding: str, n: int = 5, extra: tuple[str, str, bytes] | None = None,
+                      cut: int | None = None) -> list:
+    """A valid ros2-profile MCAP with one EventPacket topic whose schema is `ros2idl` (as rosidl writes it, with
+    #include lines) or nested `ros2msg`; `extra` adds a topic (topic, schema encoding, schema bytes);
+    `cut` keeps only that many bytes (a recording cut short)."""
+    from mcap.writer import Writer
+
+    store = rig_typestore()
+    data = (_EVENT_PACKET_IDL if encoding == "ros2idl" else _EVENT_PACKET_MSG).encode()
+    msgs = []
+    with path.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(name="event_camera_msgs/msg/EventPacket", encoding=encoding, data=data)
+        cid = w.register_channel(topic="/ev", message_encoding="cdr", schema_id=sid)
+        if extra is not None:
+            xsid = w.register_schema(name="my_msgs/msg/Thing", encoding=extra[1], data=extra[2])
+            xcid = w.register_channel(topic=extra[0], message_encoding="cdr", schema_id=xsid)
+            w.add_message(channel_id=xcid, log_time=1, publish_time=1, data=b"\x00\x01\x00\x00")
+        for i in range(n):
+            m = store.types["event_camera_msgs/msg/EventPacket"](
+                header=_header(store, 1, i, "0109"), height=720, width=1280, seq=i, time_base=0, encoding="evt3",
+                is_bigendian=False, events=np.arange(i + 4, dtype=np.uint8))
+            msgs.append(m)
+            w.add_message(channel_id=cid, log_time=10 + i, publish_time=10 + i,
+                          data=store.serialize_cdr(m, "event_camera_msgs/msg/EventPacket"))
+        w.finish()
+    if cut is not None:
+        path.write_bytes(path.read_bytes()[:cut])
+    return msgs
+
+
+@pytest.mark.parametrize("encoding", ["ros2idl", "ros2msg"])
+def test_ros2idl_and_nested_ros2msg_schemas_are_parsed(tmp_path: Path, encoding: str) -> None:
+    path = tmp_path / "x.mcap"
+    sent = write_schema_mcap(path, encoding)
+    with BagReader(path) as bag:
+        assert not bag.is_salvage and bag.unsupported == {}
+        assert bag.topics["/ev"].count == 5 and bag.topics["/ev"].msgtype == "event_camera_msgs/msg/EventPacket"
+        got = list(bag.messages(raw=False))
+    assert [m.data.seq for m in got] == [m.seq for m in sent]
+    assert all(np.array_equal(g.data.events, m.events) for g, m in zip(got, sent, strict=True))
+    assert got[0].data.header.frame_id == "0109"
+
+
+def test_unparseable_schema_is_reported_by_topic_and_the_rest_reads(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+    write_schema_mcap(path, "ros2idl", extra=("/thing", "ros2idl", b"this is not IDL"))
+    with BagReader(path) as bag:
+        assert set(bag.unsupported) == {"/thing"} and "my_msgs/msg/Thing" in bag.unsupported["/thing"]
+        assert [m.topic for m in bag.messages()] == ["/ev"] * 5
+    result = CliRunner().invoke(octo, ["info", str(path)])
+    assert result.exit_code == 0 and "truncated" not in result.output
+    assert "topic /thing (1 messages) is not decodable" in result.output
+    other = tmp_path / "y.mcap"
+    write_schema_mcap(other, "ros2msg", extra=("/proto", "protobuf", b"\x00"))
+    with BagReader(other) as bag:
+        assert "encoding 'protobuf' is not supported" in bag.unsupported["/proto"]
+
+
+@pytest.mark.parametrize("encoding", ["ros2idl", "ros2msg"])
+def test_cut_mcap_is_salvaged_with_its_own_idl_or_nested_msg_types(tmp_path: Path, encoding: str) -> None:
+    path = tmp_path / "x.mcap"
+    write_schema_mcap(path, encoding, n=50)
+    size = path.stat().st_size
+    write_schema_mcap(path, encoding, n=50, cut=size - 400)
+    with BagReader(path) as bag, pytest.raises(BagTruncatedError):
+        assert bag.is_salvage
+        seqs = []
+        for m in bag.messages(raw=False):
+            seqs.append(m.data.seq)
+    assert seqs == list(range(len(seqs))) and len(seqs) > 10
+
+
+def test_empty_bag_file_says_empty(tmp_path: Path) -> None:
+    for name in ("x.mcap", "x.bag"):
+        (tmp_path / name).write_bytes(b"")
+        with pytest.raises(BagError, match="empty") as err, BagReader(tmp_path / name):
+            pass
+        assert "truncated" not in str(err.value)
+        result = CliRunner().invoke(octo, ["info", str(tmp_path / name)])
+        assert result.exit_code != 0 and "empty" in result.output
+
+
+# ------------------------------------------------------------------ damaged ROS 1 and sqlite3 bags
+def _raw_messages(path: Path) -> tuple[list[tuple[str, int, bytes]], BagTruncatedError | None]:
+    got, damage = [], None
+    with BagReader(path) as bag:
+        try:
+            for m in bag.messages(raw=True):
+                got.append((m.topic, m.log_time_ns, bytes(m.data)))
+        except BagTruncatedError as err:
+            damage = err
+    return got, damage
+
+
+def test_cut_ros1_bag_delivers_its_readable_part_and_names_the_damage(fixtures_dir: Path, tmp_path: Path) -> None:
+    src = fixtures_dir / "ros1_bag_husky_imu_navsat_odom" / "test1.bag"
+    whole, none = _raw_messages(src)
+    assert none is None and len(whole) == 16_806
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    got, damage = _raw_messages(cut)
+    assert damage is not None and damage.messages_read == len(got) > 5000
+    assert "cut short" in str(damage) and str(cut) in str(damage)
+    # file order = record order for a recorder: the salvaged messages are the first ones of each topic
+    for topic in {t for t, _, _ in got}:
+        mine = [m for m in got if m[0] == topic]
+        assert mine == [m for m in whole if m[0] == topic][: len(mine)]
+    with BagReader(cut) as bag:
+        msg = next(bag.messages(["/imu/data"], raw=False))
+    assert msg.msgtype == "sensor_msgs/msg/Imu" and abs(msg.data.linear_acceleration.y) > 5
+    result = CliRunner().invoke(octo, ["info", str(cut)])
+    assert result.exit_code == 1 and "/imu/data" in result.output and "cut short" in result.output
+
+
+def test_cut_db3_bag_delivers_its_readable_part_and_names_the_damage(fixtures_dir: Path, tmp_path: Path) -> None:
+    src = fixtures_dir / "evt3_ros2_db3_hd_trigger"
+    whole, none = _raw_messages(src)
+    assert none is None and len(whole) == 105
+    cut = tmp_path / "bag"
+    cut.mkdir()
+    (cut / "metadata.yaml").write_bytes((src / "metadata.yaml").read_bytes())
+    db3 = src / "test_data_evt3_trigger_0.db3"
+    (cut / db3.name).write_bytes(db3.read_bytes()[: db3.stat().st_size // 2])
+    got, damage = _raw_messages(cut)
+    assert damage is not None and "sqlite3" in str(damage) and "malformed" in str(damage)
+    assert 10 < len(got) == damage.messages_read < 105 and got == whole[: len(got)]
+    with BagReader(cut) as bag:
+        msg = next(bag.messages(raw=False))
+    assert msg.data.encoding == "evt3" and msg.data.width == 1280

@@ -53,23 +53,38 @@ class OusterMetadataError(OctoError):
     """The Ouster metadata JSON cannot be parsed, or describes a packet profile we do not decode."""
 
 
+# ouster-sdk channel field -> scan-file member (second return: `*2`). Other fields: the SDK name in lower case.
+FIELD_NAMES: dict[str, str] = {
+    ChanField.RANGE: "range_mm", ChanField.RANGE2: "range2_mm",
+    ChanField.SIGNAL: "signal", ChanField.SIGNAL2: "signal2",
+    ChanField.REFLECTIVITY: "reflectivity", ChanField.REFLECTIVITY2: "reflectivity2",
+    ChanField.NEAR_IR: "nir", ChanField.FLAGS: "flags", ChanField.FLAGS2: "flags2",
+}
+UNDECODABLE_PROFILES = ("UNKNOWN", "OFF")
+
+
+def field_name(chan_field: str) -> str:
+    """The scan-file member name of an ouster-sdk channel field (`RANGE` -> `range_mm`, `ZONE_MASK` -> `zone_mask`)."""
+    return FIELD_NAMES.get(chan_field, str(chan_field).lower())
+
+
 @dataclass(frozen=True, eq=False)
 class OusterScan:
     """One LiDAR frame in STAGGERED column order (column = one firing time; see `core.destagger`).
 
-    Pixel arrays are (H, W): `range_mm` uint32 (0 = no return), `signal` uint16, `reflectivity` uint8 (as
-    ouster-sdk gives it for the profile), `nir` uint16. Column arrays are (W,): `t_dev_ns` int64 sensor-clock
-    time, `status` uint32 (bit 0 = valid; 0 for missing columns), `measurement_id` uint16.
+    `fields`: every pixel field the packet profile carries, (H, W) in ouster-sdk's dtype, named by `field_name`
+    (`range_mm` uint32 (0 = no return), `signal` uint16, `reflectivity` uint8, `nir` uint16, `flags` uint8; the
+    second return of a dual profile as `range2_mm`, `signal2`, `reflectivity2`, `flags2`; e.g. `zone_mask`,
+    `raw32_word1`.. for other profiles). A field the profile lacks is absent. `range_mm`, `signal`,
+    `reflectivity`, `nir` are shortcuts (None when absent). Column arrays are (W,): `t_dev_ns` int64
+    sensor-clock time, `status` uint32 (bit 0 = valid; 0 for missing columns), `measurement_id` uint16.
     `complete` is ouster-sdk's `LidarFrame.complete()` (every column of the column window valid);
     `n_missing_packets` counts packet-sized blocks of the window that never arrived; `packet_indices` (P,)
     int64 are the `index` values of the packets that went into this scan, in arrival order.
     """
 
     frame_id: int
-    range_mm: np.ndarray
-    signal: np.ndarray
-    reflectivity: np.ndarray
-    nir: np.ndarray
+    fields: dict[str, np.ndarray]
     t_dev_ns: np.ndarray
     status: np.ndarray
     measurement_id: np.ndarray
@@ -77,6 +92,26 @@ class OusterScan:
     n_valid_columns: int
     n_missing_packets: int
     packet_indices: np.ndarray
+
+    @property
+    def range_mm(self) -> np.ndarray | None:
+        """First-return range (mm), None for a profile without RANGE."""
+        return self.fields.get("range_mm")
+
+    @property
+    def signal(self) -> np.ndarray | None:
+        """First-return signal, None for a profile without SIGNAL."""
+        return self.fields.get("signal")
+
+    @property
+    def reflectivity(self) -> np.ndarray | None:
+        """First-return reflectivity, None for a profile without REFLECTIVITY."""
+        return self.fields.get("reflectivity")
+
+    @property
+    def nir(self) -> np.ndarray | None:
+        """Near-infrared, None for a profile without NEAR_IR."""
+        return self.fields.get("nir")
 
 
 @dataclass
@@ -147,18 +182,22 @@ class OusterScanDecoder:
         self.max_indices = max_indices
         self.recent_frames = recent_frames
         self.stats = OusterDecodeStats()
-        fields = set(core.LidarFrame(self.info).fields)
-        missing = {ChanField.RANGE, ChanField.SIGNAL, ChanField.REFLECTIVITY, ChanField.NEAR_IR} - fields
-        if missing:
+        profile = str(self.info.format.udp_profile_lidar).rsplit(".", 1)[-1]
+        if profile in UNDECODABLE_PROFILES:
             raise OusterMetadataError(
-                f"Ouster lidar profile {self.info.format.udp_profile_lidar} has no {sorted(missing)} field; "
-                "this decoder needs RANGE, SIGNAL, REFLECTIVITY and NEAR_IR (profiles LEGACY or "
-                "RNG19_RFL8_SIG16_NIR16[_DUAL]). Reconfigure the sensor's udp_profile_lidar."
+                f"Ouster metadata has udp_profile_lidar {profile}: no lidar packet format to decode with. Pass the "
+                "metadata JSON the sensor wrote for this recording (its lidar_data_format.udp_profile_lidar)."
             )
+        self.profile = profile
+        self.chan_fields = tuple(sorted(core.LidarFrame(self.info).fields))
+        self.field_names = {f: field_name(f) for f in self.chan_fields}
+        self.returns = 2 if "range2_mm" in self.field_names.values() else 1
         self._lidar_size = self.pf.lidar_packet_size
         self._imu_size = self.pf.imu_packet_size
-        self._expect_init_id = int(self.info.init_id)
-        self._expect_sn = int(self.info.sn)
+        # LEGACY packets carry neither init_id nor serial (ouster-sdk's `validate` checks neither for them).
+        legacy = profile == "LEGACY"
+        self._expect_init_id = 0 if legacy else int(self.info.init_id)
+        self._expect_sn = 0 if legacy else int(self.info.sn)
         self._frame_modulo = int(self.pf.max_frame_id) + 1
         self._decode_imu = self.info.format.udp_profile_imu == core.UDPProfileIMU.LEGACY
         self._in_window, self._block_cols = self._window_blocks()
@@ -348,10 +387,7 @@ class OusterScanDecoder:
         self._first_in_stream = False
         scan = OusterScan(
             frame_id=fid,
-            range_mm=np.array(frame.field(ChanField.RANGE), dtype=np.uint32),
-            signal=np.array(frame.field(ChanField.SIGNAL)),
-            reflectivity=np.array(frame.field(ChanField.REFLECTIVITY)),
-            nir=np.array(frame.field(ChanField.NEAR_IR)),
+            fields={name: np.array(frame.field(f)) for f, name in self.field_names.items()},
             t_dev_ns=t_dev,
             status=status,
             measurement_id=np.array(frame.measurement_id),

@@ -1,10 +1,15 @@
 """Ouster `.pcap` recordings: a classic-libpcap UDP reader, and the metadata JSON that belongs beside one.
 
-`ouster.sdk.pcap` does not import here (it needs `more_itertools`, absent because ouster-sdk is installed with
---no-deps, see pyproject.toml), so `read_pcap_packets` is our own reader of classic libpcap files (microsecond or
-nanosecond, either byte order; Ethernet with VLAN tags, Linux cooked v1/v2 or raw IPv4 links) that reassembles
-IPv4 fragments: a 24,832-byte OS2 packet is 17 fragments at MTU 1500 off a NIC (the OS2 fixture itself is a
-loopback capture holding whole 24,874-byte frames). pcapng is rejected with a message saying how to convert it.
+`read_pcap_packets` is our own reader of classic libpcap files (microsecond or nanosecond, either byte order;
+Ethernet with VLAN tags, Linux cooked v1/v2 or raw IPv4 links) that reassembles IPv4 fragments: a 24,832-byte OS2
+packet is 17 fragments at MTU 1500 off a NIC (the OS2 fixture itself is a loopback capture holding whole
+24,874-byte frames). pcapng is rejected with a message saying how to convert it. It is kept beside ouster-sdk's
+`ouster.sdk.pcap.PcapPacketSource` (importable since `more-itertools` is a dependency) because it gives the same
+datagrams byte for byte (tests/stages/decode/test_pcap_reader.py: both fixtures, stale same-id fragments), also
+recovers a datagram after a stale *last* fragment with its id (the SDK's drops it), keeps capture times, needs no
+metadata to pick ports, is as fast (80 MB OS2 capture: ~70 ms vs ~85 ms) and reports what it could not read
+(`PcapReadReport`: empty file, cut inside a record, snap-length cuts, lost or superseded fragments), where the
+SDK's source stops silently.
 The datagrams go to `stages.decode.codecs.ouster.OusterScanDecoder` (`iter_pcap_scans`).
 """
 
@@ -14,7 +19,9 @@ import io
 import logging
 import struct
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from pipeline.errors import OctoError
 from schemas.units import NS_PER_S, NS_PER_US
@@ -68,30 +75,73 @@ class _Reassembler:
     def __init__(self, timeout_ns: int, max_pending: int) -> None:
         self.timeout_ns = timeout_ns
         self.max_pending = max_pending
-        # key -> (capture time of the first fragment, datagram length once known, [(offset, bytes)])
-        self.pending: dict[_FragKey, tuple[int, int | None, list[tuple[int, bytes]]]] = {}
+        # key -> [capture time of the first fragment, datagram length once known, {offset: bytes} in arrival order]
+        self.pending: dict[_FragKey, list[Any]] = {}
         self.abandoned = 0
+        self.superseded = 0  # fragments of an earlier datagram with the same id, replaced by newer ones
+        self._next_expiry_ns: int | None = None  # capture time of the next sweep for timed-out datagrams
 
     def add(self, key: _FragKey, t_ns: int, offset: int, more: bool,
             payload: bytes) -> bytes | None:
-        first_ns, total, parts = self.pending.get(key, (t_ns, None, []))
-        parts.append((offset, payload))
+        """Add one fragment; the reassembled datagram when it completes one, else None.
+
+        A stale fragment of an earlier datagram with the same IPv4 id (ids wrap every 65536 datagrams; a lost
+        fragment leaves the rest of its datagram behind) must not spoil the next one: a held datagram older than
+        the timeout is abandoned; a fragment at an offset already held replaces it (the newer wins); a last
+        fragment replaces a held end that disagrees with it (and drops held parts past its end); a complete
+        datagram whose UDP length disagrees with its size drops the older of its first and last fragment and
+        waits for the right one.
+        """
+        entry = self.pending.get(key)
+        if entry is None or t_ns - entry[0] > self.timeout_ns:
+            if entry is not None:
+                self.abandoned += 1
+            entry = [t_ns, None, {}]
+            self.pending[key] = entry
+        parts: dict[int, bytes] = entry[2]
+        end = offset + len(payload)
+        if offset in parts:
+            del parts[offset]  # re-inserted last: arrival order is kept
+            self.superseded += 1
         if not more:
-            total = offset + len(payload)
-        self.pending[key] = (first_ns, total, parts)
+            if entry[1] is not None and entry[1] != end:
+                past = [off for off, data in parts.items() if off + len(data) > end]
+                for off in past:
+                    del parts[off]
+                self.superseded += len(past)
+            entry[1] = end
+        elif entry[1] is not None and end > entry[1]:  # the held end belongs to an earlier (shorter) datagram
+            ends = [off for off, data in parts.items() if off + len(data) == entry[1]]
+            for off in ends:
+                del parts[off]
+            self.superseded += len(ends)
+            entry[1] = None
+        parts[offset] = payload
+        total = entry[1]
         if total is not None:
             covered = 0
-            for off, data in sorted(parts):
+            for off in sorted(parts):
                 if off > covered:
                     break
-                covered = max(covered, off + len(data))
+                covered = max(covered, off + len(parts[off]))
             if covered >= total:
-                del self.pending[key]
                 out = bytearray(total)
-                for off, data in parts:
+                for off, data in parts.items():
                     out[off:off + len(data)] = data[:max(0, total - off)]
-                return bytes(out)
-        self._expire(t_ns)
+                udp_len = int.from_bytes(out[4:6], "big")
+                if udp_len < 8 or udp_len == total:
+                    del self.pending[key]
+                    return bytes(out)
+                order = list(parts)
+                last = next(off for off in order if off + len(parts[off]) == total)
+                stale = min(order.index(0), order.index(last))
+                del parts[order[stale]]
+                self.superseded += 1
+                if order[stale] == last:
+                    entry[1] = None
+        if self._next_expiry_ns is None or t_ns >= self._next_expiry_ns or len(self.pending) > self.max_pending:
+            self._expire(t_ns)
+            self._next_expiry_ns = t_ns + max(1, self.timeout_ns // 8)
         return None
 
     def _expire(self, t_ns: int) -> None:
@@ -104,12 +154,58 @@ class _Reassembler:
         self.abandoned += len(stale)
 
 
+@dataclass
+class PcapReadReport:
+    """What one pass over a pcap found: records, damage (cut inside a record, snap-length cuts, fragments
+    never completed), and whether the file was empty. Filled while `read_pcap_packets` iterates."""
+
+    path: str = ""
+    file_bytes: int = 0
+    records: int = 0
+    datagrams: int = 0  # UDP datagrams yielded (after the port filter)
+    not_udp_ipv4: int = 0
+    other_ports: int = 0
+    snaplen_cut: int = 0
+    fragments_abandoned: int = 0  # incomplete fragmented datagrams (timed out, or still pending at the end)
+    fragments_superseded: int = 0  # stale fragments (earlier datagram, same IPv4 id) replaced by newer ones
+    cut_at_offset: int | None = None  # byte offset of the record the file ends inside, if it does
+    cut_record: int | None = None  # its record number (0-based)
+    cut_bytes: tuple[int, int] | None = None  # (bytes present, bytes the record header announces)
+
+    @property
+    def empty(self) -> bool:
+        """The file has no bytes at all."""
+        return self.file_bytes == 0
+
+    def damage(self) -> list[str]:
+        """One line per kind of damage (empty file, no records, cut record, snap-length cuts, lost fragments)."""
+        lines = []
+        if self.empty:
+            return [f"{self.path}: the pcap file is empty (0 bytes): no packets to decode"]
+        if self.records == 0 and self.cut_at_offset is None:
+            lines.append(f"{self.path}: the pcap has a header but no packet records")
+        if self.cut_at_offset is not None:
+            got, want = self.cut_bytes or (0, 0)
+            lines.append(f"{self.path}: pcap truncated inside record {self.cut_record} at byte offset "
+                         f"{self.cut_at_offset} ({got} of {want} bytes present); {self.records} complete records "
+                         "read before it")
+        if self.snaplen_cut:
+            lines.append(f"{self.path}: {self.snaplen_cut} record(s) cut by the capture's snap length")
+        if self.fragments_abandoned:
+            lines.append(f"{self.path}: {self.fragments_abandoned} fragmented IPv4 datagram(s) never completed")
+        if self.fragments_superseded:
+            lines.append(f"{self.path}: {self.fragments_superseded} stale IPv4 fragment(s) of an earlier datagram "
+                         "with the same id replaced by the next datagram's (the earlier datagram is lost)")
+        return lines
+
+
 def read_pcap_packets(
     pcap_path: str | Path,
     lidar_port: int | None = None,
     imu_port: int | None = None,
     fragment_timeout_ns: int = _DEFAULTS.pcap_fragment_timeout_ns,
     max_pending_datagrams: int = _DEFAULTS.pcap_max_pending_datagrams,
+    report: PcapReadReport | None = None,
 ) -> Iterator[tuple[int, int, bytes]]:
     """Yield `(t_capture_ns, udp_dst_port, payload)` per UDP/IPv4 datagram of a classic pcap, in file order.
 
@@ -118,12 +214,22 @@ def read_pcap_packets(
     `max_pending_datagrams` oldest incomplete ones, is abandoned (counted in a warning). Defaults: `DecodeParams`.
     With `lidar_port` and/or `imu_port` given, only datagrams to those destination ports are yielded.
     A datagram cut by the capture's snap length is yielded with the bytes captured (the decoder then counts
-    it as malformed). A file that ends inside a record stops the iteration with a warning.
+    it as malformed). A file that ends inside a record stops the iteration with a warning. `report` (optional)
+    is filled with the counts and damage found; an empty (0-byte) file yields nothing and is marked `empty`
+    there (without a report it is a `PcapError` saying "empty").
     """
     path = Path(pcap_path)
+    rep = report if report is not None else PcapReadReport()
+    rep.path = str(path)
     ports = {p for p in (lidar_port, imu_port) if p is not None}
     if not path.is_file():
         raise PcapError(f"{path}: pcap file not found; pass the path of an Ouster .pcap recording.")
+    rep.file_bytes = path.stat().st_size
+    if rep.empty:
+        if report is None:
+            raise PcapError(f"{path}: the pcap file is empty (0 bytes); pass a recording with packets.")
+        log.warning("%s: the pcap file is empty (0 bytes)", path)
+        return
     with path.open("rb") as f:
         reader = io.BufferedReader(f, buffer_size=1 << 20)
         head = reader.read(24)
@@ -144,20 +250,25 @@ def read_pcap_packets(
         rec = struct.Struct(endian + "IIII")
         frags = _Reassembler(fragment_timeout_ns, max_pending_datagrams)
         n_records = n_truncated = n_other = 0
+        offset = 24
         while True:
             hdr = reader.read(16)
             if not hdr:
                 break
             if len(hdr) < 16:
                 log.warning("%s: file ends inside a record header after %d records", path, n_records)
+                rep.cut_at_offset, rep.cut_record, rep.cut_bytes = offset, n_records, (len(hdr), 16)
                 break
             sec, frac, incl, orig = rec.unpack(hdr)
             frame = reader.read(incl)
             if len(frame) < incl:
                 log.warning("%s: file ends inside record %d (%d of %d bytes)",
                             path, n_records, len(frame), incl)
+                rep.cut_at_offset, rep.cut_record, rep.cut_bytes = offset, n_records, (16 + len(frame), 16 + incl)
                 break
+            offset += 16 + incl
             n_records += 1
+            rep.records = n_records
             n_truncated += incl < orig
             t_ns = sec * NS_PER_S + frac * frac_ns
             ip = _ipv4_of_frame(frame, linktype)
@@ -181,10 +292,14 @@ def read_pcap_packets(
                 continue
             dst_port = int.from_bytes(datagram[2:4], "big")
             if ports and dst_port not in ports:
+                rep.other_ports += 1
                 continue
+            rep.datagrams += 1
             udp_len = int.from_bytes(datagram[4:6], "big")
             yield t_ns, dst_port, datagram[8:max(8, udp_len)] if udp_len >= 8 else datagram[8:]
     lost = frags.abandoned + len(frags.pending)
+    rep.snaplen_cut, rep.fragments_abandoned, rep.not_udp_ipv4 = n_truncated, lost, n_other
+    rep.fragments_superseded = frags.superseded
     if n_truncated or lost:
         log.warning("%s: %d records cut by the snap length, %d fragmented datagrams never completed",
                     path, n_truncated, lost)

@@ -14,7 +14,8 @@ decoded up to its last confirmed TIME_HIGH; events after that (at most one 4096 
 packet's feed (the decoder's lag-one confirmation), so `n_cd`, `first_t_us`, `last_t_us` of a packet row
 describe what was released with it; the last packet's tail is released at the end (manifest count
 `cd_events_released_at_end`). A packet that is not a whole number of 16-bit words, or whose encoding is not
-evt3, is skipped and counted with its index (status column) and never reaches the decoder. Messages are
+evt3 (counted per encoding as `unsupported encoding <name>`, e.g. evt2, libcaer_cmp), is skipped and counted
+with its index (status column) and never reaches the decoder. Messages are
 indexed by their position on the topic in the bag's record order (`packet` columns).
 """
 
@@ -133,7 +134,9 @@ class EventCameraStream:
         row = [index, log_time_ns, stamp_ns(msg.header.stamp), int(msg.seq), int(len(msg.events))]
         encoding = str(msg.encoding).lower()
         if encoding != "evt3":
-            self.log.skip("unsupported_encoding", index, f"encoding {msg.encoding!r}")
+            # counted per encoding ("unsupported encoding evt2"), so the manifest names what the topic carries
+            name = "".join(c if c.isprintable() else "?" for c in str(msg.encoding))[:40] or "''"
+            self.log.skip(f"unsupported encoding {name}", index, f"encoding {msg.encoding!r} (only evt3 is decoded)")
             self.packets.add((*row, PACKET_UNSUPPORTED, 0, 0, 0, -1, -1))
             return
         decoder = self._decoder or self._start(int(msg.width), int(msg.height), index)

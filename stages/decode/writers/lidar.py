@@ -3,10 +3,13 @@
 Output under `<stream>/`:
 
 - `metadata.json`: the sensor metadata JSON the packets were decoded with (copied verbatim);
-- `scans/scan_<NNNNNN>.npz`, one per scan in decode order: `range_mm` (H, W) uint32 (0 = no return),
-  `signal` (H, W) uint16, `reflectivity` (H, W) uint8, `nir` (H, W) uint16 -- STAGGERED, as the sensor reports
+- `scans/scan_<NNNNNN>.npz`, one per scan in decode order: every pixel field of the packet profile, (H, W) in
+  ouster-sdk's dtype (`codecs.ouster.field_name`: `range_mm` uint32 (0 = no return), `signal` uint16,
+  `reflectivity` uint8, `nir` uint16, `flags` uint8; a dual-return profile adds `range2_mm`, `signal2`,
+  `reflectivity2`, `flags2`; a field the profile lacks is absent) -- STAGGERED, as the sensor reports
   (`ouster.sdk.core.destagger` to view) -- and per column (W,): `t_dev_ns` int64 sensor clock (0 for missing
-  columns), `status` uint32, `measurement_id` uint16; scalars `frame_id`, `complete`;
+  columns), `status` uint32, `measurement_id` uint16; scalars `frame_id`, `complete`. The manifest's stream info
+  lists the members (`fields`), the profile (`udp_profile_lidar`) and `returns` (1 or 2);
 - `index/` (LIDAR_SCAN_INDEX): one row per scan, with the record times of its first and last packet;
 - `imu/` (OUSTER_IMU): one row per IMU packet (LEGACY IMU profile).
 
@@ -128,7 +131,7 @@ class LidarStream:
         self._n_scans += 1
         self.shards.write_npz(
             f"{self.stream}/{SCANS}", scan_name(seq), compressed=self.compress,
-            range_mm=scan.range_mm, signal=scan.signal, reflectivity=scan.reflectivity, nir=scan.nir,
+            **scan.fields,
             t_dev_ns=scan.t_dev_ns, status=scan.status, measurement_id=scan.measurement_id,
             frame_id=np.array(scan.frame_id, dtype=np.int64), complete=np.array(scan.complete),
         )
@@ -169,7 +172,9 @@ class LidarStream:
             "init_id": int(self.decoder.info.init_id),
             "pixels_per_column": int(fmt.pixels_per_column),
             "columns_per_frame": int(fmt.columns_per_frame),
-            "udp_profile_lidar": str(fmt.udp_profile_lidar),
+            "udp_profile_lidar": self.decoder.profile,
+            "fields": [self.decoder.field_names[f] for f in self.decoder.chan_fields],
+            "returns": self.decoder.returns,
             "t_dev_ns_range": self._t_range,
             "decoder": stats,
         }

@@ -177,10 +177,10 @@ def test_lidar_scans_equal_truth(sim: Path, decoded: ShardSet) -> None:
     for k, (frame_id, scan) in enumerate(zip(index["frame_id"], iter_lidar_scans(decoded, "lidar"), strict=True)):
         assert (scan.scan, scan.frame_id) == (k, frame_id)
         with np.load(sim / "truth" / "lidar" / "scans" / f"scan_{frame_id:06d}.npz") as t:
-            range_m, t_dev = t["range_m"].astype(np.float64), t["column_t_dev_ns"]
+            range_mm, t_dev = t["range_mm"], t["column_t_dev_ns"]  # the reported (noisy) ranges the packets hold
         hit = scan.range_mm > 0
         returned += int(hit.sum())
-        assert np.array_equal(scan.range_mm[hit], np.round(range_m[hit] * 1000).astype(np.uint32))
+        assert np.array_equal(scan.range_mm[hit], range_mm[hit])
         valid = (scan.status & 1).astype(bool)
         assert np.array_equal(scan.t_dev_ns[valid], t_dev[valid])
         assert valid.all() == scan.complete
