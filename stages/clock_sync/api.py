@@ -11,7 +11,8 @@ Every function takes the synced directory (`str | Path`) or an already opened `S
   decoded table of a synced sensor with `t_ns` (int64 main ns) and `extrapolated` (bool) added (`<sensor>/imu`,
   `<cam>/frames`, `gps/fix`, ...; see `stages.clock_sync.table_sync` for which device time each is mapped from);
 - `iter_events_on_main(decoded, synced, sensor)`: an event camera's CD events on the main clock;
-- `lidar_scan_index`, `lidar_column_times`, `iter_lidar_column_times`: the Ouster's per-column main times;
+- `lidar_scan_index`, `lidar_column_times`, `iter_lidar_column_times`: the Ouster's per-column main times, scans
+  recorded before the sync-pulse lock included (flagged `pre_lock`, per column and per scan);
 - `clock(synced, sensor)`, `to_main(synced, sensor, t_dev_ns)`, `clock_fit(synced, sensor)`: the clock maps;
 - `synced_clocks(synced)`, `clock_report(synced)`: which clocks were fitted, and the per-sensor QA report.
 """
@@ -81,23 +82,30 @@ def iter_events_on_main(decoded: Synced, synced: Synced, sensor: str,
 
 @dataclass(frozen=True)
 class LidarColumnTimes:
-    """Main times of one LiDAR scan's columns: t_ns (W,) int64 main ns, -1 for a column that was missing,
-    recorded before the sync-pulse lock or beyond the extrapolation bound; extrapolated (W,) bool."""
+    """Main times of one LiDAR scan's columns: t_ns (W,) int64 main ns; mapped (W,) bool: the column has a main
+    time (False, t_ns -1, for a column that was missing or beyond the extrapolation bound, or recorded before the
+    sync-pulse lock when the pre-lock map failed or was disabled: the manifest's `<lidar>/scans` info
+    `pre_lock.error` says why). Pre-lock columns have negative main times (before main second 0): use `mapped`,
+    never the sign of t_ns, to tell mapped columns; extrapolated (W,) bool;
+    pre_lock (W,) bool: the column was recorded before the Ouster locked to its sync pulse and its time comes from
+    the free-running clock through the column grid across the lock (`stages.clock_sync.lidar_sync`: estimated
+    error in `clock_report(...)["sensors"][<lidar>]["pre_lock"]`, a few µs to tens of µs; pre-lock columns are
+    also `extrapolated`, they lie before the first pulse)."""
 
     scan: int
     t_ns: np.ndarray
     extrapolated: np.ndarray
-
-    @property
-    def mapped(self) -> np.ndarray:
-        """(W,) bool: columns with a main time."""
-        return self.t_ns >= 0
+    pre_lock: np.ndarray
+    mapped: np.ndarray
 
 
 def lidar_scan_index(synced: Synced, sensor: str) -> pa.Table:
-    """The LiDAR's scan index on the main clock (`LIDAR_SCAN_INDEX_MAIN`): one row per scan with `scan`
-    (sequence number, the key of `lidar_column_times`), `frame_id`, the decoded device-time columns and
-    `first_t_ns` / `last_t_ns` (int64 main ns of the first / last mapped column, -1 when none)."""
+    """The LiDAR's scan index on the main clock (`lidar_sync.LIDAR_SCAN_INDEX_SYNCED`): one row per scan with
+    `scan` (sequence number, the key of `lidar_column_times`), `frame_id`, the decoded device-time columns,
+    `first_t_ns` / `last_t_ns` (int64 main ns of the first / last mapped column), `pre_lock` (bool:
+    the scan has columns mapped from the free-running, pre-lock clock), `n_pre_lock_columns` and
+    `n_mapped_columns` (0: none mapped; first/last_t_ns are then -1, otherwise they may be negative: pre-lock
+    scans lie before main second 0)."""
     return open_synced(synced).read_table(f"{sensor}/index")
 
 
@@ -105,7 +113,9 @@ def lidar_column_times(synced: Synced, sensor: str, scan: int) -> LidarColumnTim
     """Per-column main times of scan `scan` (a `scan` value of `lidar_scan_index`); columns are in measurement
     order, as the decoded scan's arrays."""
     d = open_synced(synced).npz(f"{sensor}/scans", f"scan_{int(scan):06d}")
-    return LidarColumnTimes(int(scan), d["t_ns"], d["extrapolated"])
+    pre = d["pre_lock"] if "pre_lock" in d else np.zeros(d["t_ns"].shape, dtype=bool)
+    mapped = d["mapped"] if "mapped" in d else d["t_ns"] >= 0  # outputs written before pre-lock columns were mapped
+    return LidarColumnTimes(int(scan), d["t_ns"], d["extrapolated"], pre, mapped)
 
 
 def iter_lidar_column_times(synced: Synced, sensor: str) -> Iterator[LidarColumnTimes]:

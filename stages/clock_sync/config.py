@@ -88,6 +88,12 @@ class ClockSyncParams:
     strict: exit 1 when a sensor cannot be synced (the others are synced either way).
     lidar_lock_jump_ns: a backward jump of the Ouster timestamps larger than this, landing on the lock second,
         is the sync-pulse lock (`lidar_sync`).
+    lidar_prelock: map the LiDAR columns recorded before the Ouster locked to its sync pulse (free-running
+        timestamps) through the column grid across the lock (`lidar_sync`); False leaves them unmapped (-1).
+    lidar_prelock_rate_window_s: post-lock seconds whose columns give the main-time column period (the
+        oscillator's rate) of the pre-lock map.
+    lidar_prelock_max_grid_rms_ns: the columns across the lock must fit one regular grid to this residual RMS;
+        otherwise the pre-lock columns stay unmapped (a warning says why).
     batch_rows: rows per batch when tables and CD events are mapped (bounds memory).
     accuracy_step_ns: with simulator truth, the accuracy of each clock is sampled every this many main ns.
     coded_pps, pulses: the decoder and pulse extraction tolerances (params.yaml sub-sections).
@@ -102,6 +108,9 @@ class ClockSyncParams:
     qa_figures: bool = True
     strict: bool = False
     lidar_lock_jump_ns: int = 500_000
+    lidar_prelock: bool = True
+    lidar_prelock_rate_window_s: float = 30.0
+    lidar_prelock_max_grid_rms_ns: float = 5000.0
     batch_rows: int = 1 << 20
     accuracy_step_ns: int = 10 * NS_PER_MS
     coded_pps: CodedPpsParams = field(default_factory=CodedPpsParams)
@@ -147,6 +156,9 @@ def check_params(params: ClockSyncParams, protocol: PpsProtocol, where: str) -> 
     for name, value, least in minimum:
         if value < least:
             raise ConfigError(f"{where}: {name}={value} must be >= {least}")
+    if params.lidar_prelock_rate_window_s <= 0 or params.lidar_prelock_max_grid_rms_ns <= 0:
+        raise ConfigError(f"{where}: lidar_prelock_rate_window_s={params.lidar_prelock_rate_window_s} and "
+                          f"lidar_prelock_max_grid_rms_ns={params.lidar_prelock_max_grid_rms_ns} must be > 0")
     if params.max_extrapolation_s < 0 or params.gate_sigma <= 0:
         raise ConfigError(f"{where}: max_extrapolation_s={params.max_extrapolation_s} must be >= 0 and "
                           f"gate_sigma={params.gate_sigma} > 0")

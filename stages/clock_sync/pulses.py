@@ -246,7 +246,9 @@ def ouster_pulses(
     ts = np.asarray(timestamp_time_ns, dtype=np.int64)
     locked = np.asarray(sync_pulse_locked, dtype=bool)
     if not locked.any():
-        raise ValueError("no TimeStatus poll has sync_pulse_locked; the Ouster never saw a sync pulse")
+        raise ValueError(f"none of the {locked.size} TimeStatus polls has sync_pulse_locked: the Ouster never "
+                         "locked to a SYNC_PULSE_IN pulse, so its free-running timestamps cannot be put on the main "
+                         "clock; check the LIDAR line's wiring and timestamp_mode TIME_FROM_SYNC_PULSE_IN")
     n_dev = np.floor_divide(ts[locked], NS_PER_S)
     if approx_t_ns is None:
         seconds = n_dev - n_dev[0]

@@ -9,7 +9,11 @@ statuses `bad_code`, `off_grid`, `duplicate`, `unanchored`, `conflict`, `code_mi
 assigned second, `drift_ppm` (device minus main rate over the span), skew range (ppm), `innovation_rms_ns`
 (forward pass, used pulses), `residual_rms_ns` / `residual_max_abs_ns` (pulse main time minus the smoothed
 map), the extraction facts (`extraction`), the QA figure, and with simulator truth the clock's `accuracy`
-(`accuracy.clock_accuracy`). A sensor that could not be synced has
+(`accuracy.clock_accuracy`; for the Ouster also `accuracy.pre_lock`, the measured error of its pre-lock column
+times). The Ouster's entry also has `pre_lock` (`lidar_sync`): how its columns recorded before the sync-pulse
+lock were mapped (the jump at the lock, the oscillator rate, the grid residual), their counts, and the estimated
+error (`estimated_error_rms_us`, `estimated_error_max_us`), or `error` when they could not be mapped. A sensor
+that could not be synced has
 `status` "error" and `error` (what failed and how to fix it) instead.
 """
 

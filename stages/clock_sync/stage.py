@@ -17,12 +17,15 @@ Output (one shard directory, `_manifest.json` last):
 - `clock_report.json` (`report`): per sensor pulses used / rejected (by reason) / missed seconds, drift,
   innovation and residual RMS; a sensor that cannot be synced (e.g. fewer than `min_pulses` pulses) gets an
   error entry there and a manifest warning, and its streams are left out, while the others are synced;
-- every decoded table with `t_ns` (`table_sync`), LiDAR per-column times (`lidar_sync`), event CD events
-  mapped on read through `events_on_main` (or rewritten, `event_strategy`);
+- every decoded table with `t_ns` (`table_sync`), LiDAR per-column times (`lidar_sync`; columns recorded before the
+  Ouster locked to its sync pulse are mapped through the column grid across the lock and flagged `pre_lock`, with
+  the map and its estimated error in the report's `<lidar>.pre_lock` and the manifest's stream info), event CD
+  events mapped on read through `events_on_main` (or rewritten, `event_strategy`);
 - `qa/<sensor>.png` (`qa_figure`): innovation and residual over time, rejected pulses marked; the manifest's
   `qa.figures` lists them (`{label: relative path}`);
 - with `truth`: per clock RMS / max error (µs) of the fitted map against the true clock, in `clock_report.json`
-  (`accuracy`, per sensor) and in the manifest (`qa.accuracy`, `{"<sensor> clock RMS error (us)": value}`).
+  (`accuracy`, per sensor) and in the manifest (`qa.accuracy`, `{"<sensor> clock RMS error (us)": value}`); for
+  the Ouster also the error of its pre-lock column times (`"<lidar> pre-lock column time RMS error (us)"`).
 
 Files that are not time series stay in the decode output and are not copied: the camera's `video.mp4` (the
 synced `<cam>/frames` table's `frame` column indexes it), the Ouster `metadata.json`, the decoded LiDAR scan
@@ -56,13 +59,13 @@ from pipeline.stage_contract import StageInputs
 from schemas.rig import ClockFilterParams, SensorSpec
 from schemas.shards import EVENTS_CD_MAIN
 from stages.clock_sync import report
-from stages.clock_sync.accuracy import accuracy_qa, clock_accuracy
+from stages.clock_sync.accuracy import accuracy_qa, clock_accuracy, prelock_accuracy
 from stages.clock_sync.clock_store import write_clock
 from stages.clock_sync.config import ClockSyncParams, check_params
 from stages.clock_sync.events_on_main import cd_mapping_counts, cd_stream, map_cd_batch
 from stages.clock_sync.kalman import fit_clock, host_filter, sensor_filter
 from stages.clock_sync.layout import QA_STREAM, REPORT_FILE, STAGE_NAME
-from stages.clock_sync.lidar_sync import sync_imu, sync_scans
+from stages.clock_sync.lidar_sync import PreLockParams, column_period_ns, sync_imu, sync_scans
 from stages.clock_sync.main_clock import MainClock
 from stages.clock_sync.pulse_sources import (
     PulseSourceError,
@@ -76,6 +79,7 @@ from stages.clock_sync.pulse_sources import (
 )
 from stages.clock_sync.qa_figure import write_qa_figure
 from stages.clock_sync.table_sync import HOST, TableRule, joined_times, sync_table, table_rule, table_schema
+from stages.decode.api import lidar_metadata
 from stages.simulate.api import open_truth
 
 log = logging.getLogger(__name__)
@@ -137,6 +141,7 @@ class ClockSyncRun:
         self.events: dict[str, dict[str, Any]] = {}
         self.figures: dict[str, str] = {}
         self.accuracy: dict[str, dict[str, Any]] = {}
+        self.prelock_columns: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     # ------------------------------------------------------------------------------------------- clocks
     def _error(self, sensor: str, kind: str, message: str) -> None:
@@ -267,7 +272,22 @@ class ClockSyncRun:
         assert c.lock_dev_ns is not None
         jump = self.params.lidar_lock_jump_ns
         if table == "scans":
-            self.streams[stream] = sync_scans(self.src, sensor, self.shards, c.clock, c.lock_dev_ns, jump)
+            spec = self.rig.rig.sensors[sensor]
+            prelock = PreLockParams(self.params.lidar_prelock, self.params.lidar_prelock_rate_window_s,
+                                    self.params.lidar_prelock_max_grid_rms_ns, sensor_filter(spec).r_var_s2)
+            period_ns: float | None = None
+            try:
+                period_ns = column_period_ns(lidar_metadata(self.src, sensor))
+            except (ShardError, ValueError) as err:
+                self.shards.warn(f"{stream}: pre-lock columns left unmapped: {err}")
+            collect = self.prelock_columns.setdefault(sensor, [])
+            info = sync_scans(self.src, sensor, self.shards, c.clock, c.lock_dev_ns, jump, prelock, period_ns,
+                              collect)
+            for line in info.pop("warnings"):
+                self.shards.warn(line)
+            self.streams[stream] = info
+            if sensor in self.entries:
+                self.entries[sensor]["pre_lock"] = info["pre_lock"]
         elif table == "imu":
             self.streams[stream] = sync_imu(self.src, stream, self.shards, sensor, c.clock, c.lock_dev_ns, jump,
                                             self.params.batch_rows)
@@ -305,6 +325,8 @@ class ClockSyncRun:
             kind = spec.sync.kind if spec is not None else HOST
             try:
                 self.accuracy[name] = clock_accuracy(c.clock, kind, truth, self.params.accuracy_step_ns)
+                if name in self.prelock_columns:
+                    self.accuracy[name]["pre_lock"] = prelock_accuracy(self.prelock_columns[name], truth)
             except (ShardError, KeyError, ValueError) as err:  # truth without this clock's map: say so, go on
                 self.accuracy[name] = {"error": f"no accuracy against {truth.directory}: {err}"}
                 self.shards.warn(f"clock {name!r}: {self.accuracy[name]['error']}")

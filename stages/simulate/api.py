@@ -10,7 +10,10 @@ A simulated run is the simulate output directory (`raw/`: `bag/`, `rig/`, `truth
 - `truth_clock(run, clock)`: a device clock's exact map (`KnotClock`: `to_main`, `to_device`) for the clock
   names of `truth/clocks/` (the rig's sensor names and `host`; `lidar` is the Ouster's free-running oscillator);
 - `ouster_timestamp_clock(run)`: the Ouster's pulse-locked timestamp clock (what it reports after the lock:
-  `to_main`, `to_device`, `lock_t_ns`), rebuilt from its oscillator and `truth/clocks/lidar_locked.json`.
+  `to_main`, `to_device`, `lock_t_ns`), rebuilt from its oscillator and `truth/clocks/lidar_locked.json`
+  (ValueError when the Ouster never locked, fault `lidar_sync_unplugged`); before the lock its timestamps are the
+  oscillator's, so `truth_clock(run, "lidar").to_main(t_dev_ns)` is the true main time of a pre-lock column
+  (within 1 ns; the column's own time is also in `truth/lidar/scans`, `column_t_ns`).
 """
 
 from __future__ import annotations
@@ -56,6 +59,10 @@ def truth_clock(run: ShardSet, clock: str) -> KnotClock:
 def ouster_timestamp_clock(run: ShardSet) -> PulseLockedClock:
     """The Ouster's timestamp clock in SYNC_PULSE_IN mode (valid from `lock_t_ns` on; before it, the oscillator)."""
     lock = json.loads(run.file(f"{TRUTH}/clocks", "lidar_locked.json").read_text())
+    if not lock["pulse_detect_t_ns"]:
+        raise ValueError(f"{run.directory}: the Ouster never locked to a sync pulse (fault lidar_sync_unplugged); "
+                         f"its timestamps are the free-running oscillator's: use truth_clock(run, "
+                         f"{OUSTER_OSCILLATOR!r})")
     return PulseLockedClock(truth_clock(run, OUSTER_OSCILLATOR), np.asarray(lock["pulse_detect_t_ns"], np.int64),
                             np.asarray(lock["pulse_second"], np.int64))
 

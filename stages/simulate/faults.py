@@ -8,6 +8,7 @@
 | `dropped_messages` | 2 % of `/vectornav/imu` and of `/ublox_gps_node/fix` messages, chosen at random, are not recorded |
 | `evt3_time_high_corruption` | on the first event camera, every TIME_HIGH word in a 0.5 s span from mid-recording carries a wrong value (the cold-camera failure in the paper); the CD events in that span are mis-timed for any decoder that trusts them |
 | `truncated_final_chunk` | the MCAP file is cut in the middle of its last chunk (a recording that ended abruptly): no footer, the last chunk's messages are lost |
+| `lidar_sync_unplugged` | the Ouster never sees a SYNC_PULSE_IN pulse (cable unplugged): its timestamps stay on the free-running oscillator for the whole recording and every `/ouster_time_status` poll says `sync_pulse_locked` false |
 
 Exactly what each fault did (seconds, message indices, spans) is written to `truth/faults.json`.
 """
@@ -29,6 +30,7 @@ FAULT_NAMES = (
     "dropped_messages",
     "evt3_time_high_corruption",
     "truncated_final_chunk",
+    "lidar_sync_unplugged",
 )
 SPURIOUS_LINES = ("EVENT", "IMU", "RGB_1HZ")
 MISSED_SECOND = 8  # in the first block, after its coded run

@@ -3,7 +3,11 @@
 Geometry uses ouster-sdk's own XYZLut (use_extrinsics=False): a return of range r (m) in pixel (u, v) of the
 staggered frame decodes to offset[u, v] + r * unit_dir[u, v] in the Ouster *sensor* frame, so each ray is
 cast from offset along unit_dir with the sensor pose at that column's own time, and decoding the packets with
-the SDK reproduces the true hit points to the 1 mm range resolution of RNG19_RFL8_SIG16_NIR16.
+the SDK gives the true hit points up to the range noise of the sensor model.
+
+Returns follow `presets.LidarNoise` (the OS1 datasheet's range precision, range limit, a grazing-incidence cutoff
+and random drop-out): the packets hold the noisy range in mm (RNG19: 1..2^19-1 mm, 0 = no return); the truth
+keeps the exact range, the reported one and, per pixel, why there is no return (`RETURN_*` codes).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from numba import njit
 from schemas.units import NS_PER_S
 from stages.simulate.kernels import dot_rows
 from stages.simulate.mesh import CLASS_ID
+from stages.simulate.presets import EXACT_LIDAR, LidarNoise
 from stages.simulate.world import SUN_DIR_WORLD, World
 
 if TYPE_CHECKING:
@@ -35,10 +40,14 @@ OS1_LIDAR_TO_SENSOR = [-1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 
 OS1_IMU_TO_SENSOR = [1.0, 0.0, 0.0, 6.253, 0.0, 1.0, 0.0, -11.775, 0.0, 0.0, 1.0, 7.645, 0.0, 0.0, 0.0, 1.0]
 OS1_AZIMUTH_PATTERN_DEG = (3.164, 1.055, -1.055, -3.164)
 VERTICAL_FOV_DEG = 45.0
-MAX_RANGE_M = 120.0
-MIN_RANGE_M = 0.5
 RNG19_MAX_MM = (1 << 19) - 1
 STATUS_VALID = 0x1
+# Why a pixel holds (or lacks) a return: truth `return_status` (H,W) uint8.
+RETURN_OK = 0
+RETURN_NO_SURFACE = 1  # the beam hits nothing
+RETURN_OUT_OF_RANGE = 2  # true or noisy range outside [min_range_m, max_range_m]
+RETURN_GRAZING = 3  # incidence angle beyond the grazing cutoff
+RETURN_DROPOUT = 4  # random drop-out
 _MODES = {(512, 10), (1024, 10), (2048, 10), (512, 20), (1024, 20)}
 
 
@@ -140,7 +149,9 @@ class ScanTruth:
 
     range_m (H,W) float64 true range along each beam (inf: no surface; may exceed the max range reported);
     point_world (H,W,3) float64 hit points (NaN no hit); is_dynamic (H,W) bool; object_id (H,W) int32;
-    class_id (H,W) int8; world_T_lidar (W,4,4) per-column sensor pose; column_t_ns (W,) int64 main clock."""
+    class_id (H,W) int8; world_T_lidar (W,4,4) per-column sensor pose; column_t_ns (W,) int64 main clock;
+    range_mm (H,W) uint32 the range the packets hold (noisy, 0 = no return); return_status (H,W) uint8 (RETURN_*);
+    cos_incidence (H,W) float64 |cos| of the angle between beam and surface normal (0 where no surface)."""
 
     range_m: np.ndarray
     point_world: np.ndarray
@@ -149,17 +160,49 @@ class ScanTruth:
     class_id: np.ndarray
     world_T_lidar: np.ndarray
     column_t_ns: np.ndarray
+    range_mm: np.ndarray
+    return_status: np.ndarray
+    cos_incidence: np.ndarray
+
+
+def measure_ranges(true_range_m: np.ndarray, cos_incidence: np.ndarray, noise: LidarNoise,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The sensor's reading of exact ranges (any shape): (range_mm uint32, 0 = no return; return_status uint8).
+
+    Gaussian noise of `noise.range_std_m(true range)`, rounded to whole mm (the RNG19 unit) and kept within the
+    field (1..2^19-1 mm); no return for no surface, a true or noisy range outside the range limits, incidence
+    beyond the grazing cutoff, or a random drop-out (`noise.dropout_rate`). Draws the same random numbers
+    whatever the scene (one normal and one uniform per pixel), so a seed gives the same stream."""
+    true_range = np.asarray(true_range_m, dtype=np.float64)
+    gauss = rng.standard_normal(true_range.shape)
+    drop = rng.random(true_range.shape) < noise.dropout_rate
+    finite = np.isfinite(true_range)
+    safe = np.where(finite, true_range, 0.0)
+    measured = safe + gauss * noise.range_std_m(safe)
+    in_range = ((safe >= noise.min_range_m) & (safe <= noise.max_range_m)
+                & (measured >= noise.min_range_m) & (measured <= noise.max_range_m))
+    grazing = np.asarray(cos_incidence, dtype=np.float64) < np.cos(np.deg2rad(noise.grazing_cutoff_deg)) - 1e-12
+    status = np.full(true_range.shape, RETURN_OK, dtype=np.uint8)
+    status[drop] = RETURN_DROPOUT
+    status[grazing] = RETURN_GRAZING
+    status[~in_range] = RETURN_OUT_OF_RANGE
+    status[~finite] = RETURN_NO_SURFACE
+    returned = status == RETURN_OK
+    range_mm = np.clip(np.rint(np.where(returned, measured, 0.0) * 1000.0), 1, RNG19_MAX_MM)
+    return np.where(returned, range_mm, 0).astype(np.uint32), status
 
 
 def render_scan(world: World, info: core.SensorInfo, body_T_lidar: np.ndarray, trajectory: Trajectory,
                 column_t_ns: np.ndarray, column_t_dev_ns: np.ndarray, frame_id: int, rng: np.random.Generator,
-                rays: LidarRays | None = None, range_noise_m: float = 0.0,
-                max_range_m: float = MAX_RANGE_M) -> tuple[core.LidarFrame, ScanTruth]:
+                rays: LidarRays | None = None,
+                noise: LidarNoise = EXACT_LIDAR) -> tuple[core.LidarFrame, ScanTruth]:
     """Render one rolling-shutter scan: column v is cast with the sensor pose at column_t_ns[v] (main clock)
     and stamped column_t_dev_ns[v] (device clock ns). body_T_lidar is the Ouster sensor frame on the car.
 
     Returns the LidarFrame (RANGE mm, REFLECTIVITY, SIGNAL, NEAR_IR, timestamps, measurement ids, status) and
-    its ScanTruth. `rays` caches LidarRays.from_info(info); range_noise_m adds Gaussian range noise."""
+    its ScanTruth. `rays` caches LidarRays.from_info(info); `noise` is the sensor's measurement model
+    (`measure_ranges`; the default `EXACT_LIDAR` reports the exact range to the mm, the publisher passes the
+    preset's `OS1_NOISE`)."""
     from ouster.sdk import core
 
     h, w = info.format.pixels_per_column, info.format.columns_per_frame
@@ -179,13 +222,12 @@ def render_scan(world: World, info: core.SensorInfo, body_T_lidar: np.ndarray, t
     hits = world.cast(origins.reshape(-1, 3), dirs.reshape(-1, 3), ray_t)
 
     true_range = hits.range_m.reshape(h, w)
-    measured = true_range + (rng.normal(0.0, range_noise_m, (h, w)) if range_noise_m > 0 else 0.0)
-    returned = np.isfinite(true_range) & (measured >= MIN_RANGE_M) & (measured <= max_range_m)
-    range_mm = np.clip(np.round(np.where(returned, measured, 0.0) * 1000.0), 1, RNG19_MAX_MM)
-    range_mm = np.where(returned, range_mm, 0)
+    cos_inc = np.abs(np.einsum("hwi,hwi->hw", hits.normal_world.reshape(h, w, 3).astype(np.float64), dirs))
+    range_mm, status = measure_ranges(true_range, cos_inc, noise, rng)
+    returned = range_mm > 0
+    measured = range_mm.astype(np.float64) / 1000.0
 
     albedo = hits.albedo.reshape(h, w).astype(np.float64)
-    cos_inc = np.abs(np.einsum("hwi,hwi->hw", hits.normal_world.reshape(h, w, 3), dirs))
     retro = hits.class_id.reshape(h, w) == CLASS_ID["lane_marking"]
     refl = np.where(retro, np.clip(np.round(230.0 * albedo), 101, 255),
                     np.clip(np.round(100.0 * albedo), 1, 100))
@@ -208,7 +250,7 @@ def render_scan(world: World, info: core.SensorInfo, body_T_lidar: np.ndarray, t
     truth = ScanTruth(range_m=true_range, point_world=hits.point_world.reshape(h, w, 3),
                       is_dynamic=hits.is_dynamic.reshape(h, w), object_id=hits.object_id.reshape(h, w),
                       class_id=hits.class_id.reshape(h, w), world_T_lidar=world_T_lidar,
-                      column_t_ns=column_t_ns)
+                      column_t_ns=column_t_ns, range_mm=range_mm, return_status=status, cos_incidence=cos_inc)
     return frame, truth
 
 

@@ -12,11 +12,20 @@ Assumptions (documented here because the real rig does not fix them):
   reference camera); `full` follows the real rig: index 1 is left, index 0 right.
 - Truth depth/flow is written every `truth_every_n_frames` RGB frames (10 Hz for mini) to keep truth/ small;
   every frame's pose and time are in truth anyway.
+- `camera_pixels=False` (`SimulateParams.camera_pixels`, `octo simulate --no-camera-pixels`) keeps the world and
+  the LiDAR but renders no camera: the cameras publish what the `sync` preset publishes (FLIR `meta` with
+  camera_time and line_status, event packets with every trigger and TIME_HIGH word but no CD event), there is no
+  `image_raw/ffmpeg` topic, and truth holds no depth/flow or CD events. Decode and clock sync need nothing else,
+  so a full-resolution LiDAR + IMU benchmark recording costs minutes instead of hours.
+- The LiDAR's measurement noise is `LidarNoise` (`OS1_NOISE`, the same for every preset; its docstring gives the
+  datasheet figures and what is assumed beyond them).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 MIN_DURATION_S = 8.0  # the shortest drive `Trajectory` plans (rest, accelerate, turn, stop)
 
@@ -33,12 +42,57 @@ class CameraSpec:
 
 
 @dataclass(frozen=True)
+class LidarNoise:
+    """What makes a simulated Ouster return differ from the exact ray-cast range (seeded, deterministic).
+
+    Source: the Ouster OS1 datasheet (OS1 "High Resolution Imaging LIDAR", gen-1 datasheet, section "Optical
+    performance"): range 0.8-120 m on an 80 % reflective lambertian target (0.8-40 m at 10 %), range repeatability
+    (1 sigma) +-1.5 cm at SNR > 250, +-3 cm at SNR 100, +-10 cm at SNR 12, zero range bias on lambertian targets.
+    Later OS1 revisions state precision of the same order (about 1-3 cm 1 sigma by range band); we take:
+
+    - range noise: zero-mean Gaussian with std `range_std_near_m` (1.5 cm, the datasheet's high-SNR figure) for a
+      true range up to `near_range_m` (20 m), and `range_std_far_m` (3 cm, its SNR-100 figure) beyond. Assumed:
+      SNR falls with range, so street surfaces within 20 m are in the SNR > 250 regime and farther ones near SNR
+      100; reflectivity does not change the std (the datasheet gives it per SNR, not per reflectivity), and the
+      SNR-12 figure (10 cm, dark targets near their range limit) is not modelled;
+    - range limit: no return when the true or the noisy range is above `max_range_m` (120 m, the datasheet's 80 %
+      target limit) or below `min_range_m` (0.5 m, the minimum range of the point cloud in firmware 2.x);
+    - grazing incidence: no return when the angle between the beam and the surface normal exceeds
+      `grazing_cutoff_deg` (87 deg). Assumed (the datasheet gives none): at 87 deg an 850 nm return of a road
+      surface is under the detection threshold; from the 1.85 m roof mount that ends the road returns at about
+      35 m, in line with the datasheet's 40 m for 10 % targets;
+    - drop-out: each remaining return is lost independently with probability `dropout_rate` (1 %). Assumed (no
+      datasheet figure): a stand-in for the returns a real OS1 loses on dark, wet or specular patches and edges.
+
+    Truth keeps the exact range; `truth/lidar/scans` also holds the reported range and why a pixel has no return.
+    """
+
+    range_std_near_m: float = 0.015
+    range_std_far_m: float = 0.03
+    near_range_m: float = 20.0
+    max_range_m: float = 120.0
+    min_range_m: float = 0.5
+    grazing_cutoff_deg: float = 87.0
+    dropout_rate: float = 0.01
+
+    def range_std_m(self, true_range_m: np.ndarray) -> np.ndarray:
+        """(...) float64 std (m) of the range noise at each true range (m)."""
+        r = np.asarray(true_range_m, dtype=np.float64)
+        return np.where(r <= self.near_range_m, self.range_std_near_m, self.range_std_far_m)
+
+
+OS1_NOISE = LidarNoise()
+EXACT_LIDAR = LidarNoise(range_std_near_m=0.0, range_std_far_m=0.0, grazing_cutoff_deg=90.0, dropout_rate=0.0)
+
+
+@dataclass(frozen=True)
 class LidarSpec:
-    """Ouster sensor mode: rows x columns at rate_hz."""
+    """Ouster sensor mode: rows x columns at rate_hz, and its measurement noise."""
 
     rows: int
     cols: int
     rate_hz: int
+    noise: LidarNoise = OS1_NOISE
 
 
 @dataclass(frozen=True)
@@ -59,6 +113,12 @@ class Preset:
     time_status_period_s: float = 0.02
     event_packet_period_us: int = 1000
     chunk_s: float = 1.0
+    camera_pixels: bool = True
+
+    @property
+    def render_cameras(self) -> bool:
+        """Whether camera pixels (video, CD events, depth/flow truth) are rendered."""
+        return self.render and self.camera_pixels
 
     def with_duration(self, duration_s: float | None) -> Preset:
         """This preset with another duration (None keeps the preset's)."""
@@ -68,6 +128,10 @@ class Preset:
             raise ValueError(f"--duration {duration_s}: the drive model needs at least {MIN_DURATION_S:.0f} s "
                              "(rest, accelerate, turn, stop)")
         return replace(self, duration_s=float(duration_s))
+
+    def with_camera_pixels(self, camera_pixels: bool) -> Preset:
+        """This preset with or without rendered camera pixels (see the module doc)."""
+        return self if camera_pixels == self.camera_pixels else replace(self, camera_pixels=bool(camera_pixels))
 
 
 # The real rig's cameras (REFERENCE_PIPELINE 0.3): index 1 is left, index 0 right.

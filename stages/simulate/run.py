@@ -5,6 +5,9 @@ Output (one atomic shard directory, `_manifest.json` last):
 - `rig/`   the rig bundle the pipeline reads (`rig.yaml`, Ouster metadata JSON, DBC, camera calibration);
 - `truth/` trajectory, clock maps, pulses, per-sensor truth tables and arrays; `truth/README.md` describes them.
 
+`camera_pixels=False` (`--no-camera-pixels`) renders the world for the LiDAR only: the cameras publish their
+timing and metadata topics as in the `sync` preset (`stages.simulate.presets`).
+
 The recording is generated in windows of `preset.chunk_s` main-clock seconds, so memory is bounded whatever the
 duration; messages are written in record-time order (`Recorder`). The Teensy firmware model runs the coded-PPS
 protocol given to `simulate` (`schemas.rig.PpsProtocol`, default the firmware's), and `rig/rig.yaml` records it.
@@ -94,8 +97,10 @@ def resolve_params(params: SimulateParams) -> tuple[Preset, tuple[str, ...]]:
         raise ConfigError(f"{where}: seed {params.seed!r} must be an integer >= 0")
     if params.duration_s is not None and not np.isfinite(params.duration_s):
         raise ConfigError(f"{where}: duration_s {params.duration_s!r} (--duration) must be a finite number of seconds")
+    if not isinstance(params.camera_pixels, bool):
+        raise ConfigError(f"{where}: camera_pixels {params.camera_pixels!r} (--camera-pixels) must be true or false")
     try:
-        preset = get_preset(params.preset, params.duration_s)
+        preset = get_preset(params.preset, params.duration_s).with_camera_pixels(params.camera_pixels)
     except ValueError as err:
         raise ConfigError(f"{where}: {err}") from None
     try:
@@ -144,11 +149,12 @@ def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path,
                              protocol)
             msgs = MessageFactory(store)
             scene = Scene.build(ctx) if preset.render else None
+            camera_scene = scene if preset.render_cameras else None  # None: timing and metadata topics only
             publishers: list = [VectorNavPublisher(ctx, msgs)]
-            flirs = [FlirPublisher(ctx, msgs, spec, scene)
+            flirs = [FlirPublisher(ctx, msgs, spec, camera_scene)
                      for spec in preset.rgb_cameras]
             publishers += flirs
-            publishers += [EventCameraPublisher(ctx, msgs, spec, scene,
+            publishers += [EventCameraPublisher(ctx, msgs, spec, camera_scene,
                                                 corrupt=("evt3_time_high_corruption" in plan and i == 0))
                            for i, spec in enumerate(preset.event_cameras)]
             ouster = OusterPublisher(ctx, msgs, scene)
@@ -174,5 +180,5 @@ def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path,
         for topic, n in counts.items():
             shards.count("bag", topic, n)
         shards.set_info("bag", preset=preset.name, seed=seed, faults=list(faults), t_start_ns=t_start_ns,
-                        t_end_ns=t_end_ns)
+                        t_end_ns=t_end_ns, camera_pixels=preset.render_cameras)
     return counts

@@ -2,7 +2,8 @@
 
 Timestamps follow the SYNC_PULSE_IN model of `clocks.PulseLockedClock`: the oscillator runs free until the first
 LIDAR-line pulse (detected with the lidar clock's jitter), then snaps to whole seconds at every pulse. Scans
-start every 100 ms of main time (random phase); each column is rendered at its own firing time. A packet (16
+start every 100 ms of main time (random phase); each column is rendered at its own firing time, its ranges with
+the preset's measurement noise (`presets.LidarNoise`; truth keeps the exact range). A packet (16
 columns) is recorded at the host time of its last column plus host latency. The HTTP time-status poller loops
 with a `preset.time_status_period_s` sleep plus 0-5 ms of request time; its `stamp` is the host time when the
 answer arrives.
@@ -16,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 
 from schemas.units import NS_PER_S
-from stages.simulate.clocks import PulseLockedClock
+from stages.simulate.clocks import DeviceClock, PulseLockedClock
 from stages.simulate.context import SimContext
 from stages.simulate.faults import LIDAR_LOSS_PACKETS
 from stages.simulate.lidar import LidarRays, column_times_ns, ouster_metadata_json, render_scan, scan_packets
@@ -30,6 +31,25 @@ STATUS_TOPIC = "/ouster_time_status"
 SCAN_INDEX = pa.schema([("frame_id", pa.int64()), ("first_column_t_ns", pa.int64()),
                         ("last_column_t_ns", pa.int64()), ("packets", pa.int64()), ("packets_recorded", pa.int64())])
 STATUS_TRUTH = pa.schema([("t_ns", pa.int64()), ("timestamp_time_ns", pa.int64()), ("locked", pa.bool_())])
+
+
+class UnlockedClock:
+    """The Ouster's timestamps when it never sees a sync pulse (`lidar_sync_unplugged`): the oscillator's."""
+
+    second_offset = None
+    lock_t_ns = None
+
+    def __init__(self, oscillator: DeviceClock) -> None:
+        self.oscillator = oscillator
+
+    def to_device(self, t_ns: np.ndarray) -> np.ndarray:
+        """Main-clock int64 ns -> Ouster timestamp int64 ns (free-running)."""
+        return self.oscillator.to_device(t_ns)
+
+    def time_status(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TimeStatus of polls at main times `t_ns`: never locked."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        return self.to_device(t), np.zeros(t.shape, dtype=bool)
 
 
 class OusterPublisher:
@@ -47,7 +67,12 @@ class OusterPublisher:
         detected = pulses.rise_ns + np.rint(rng.normal(0.0, ctx.clocks["lidar"].params.jitter_ns,
                                                        pulses.rise_ns.size)).astype(np.int64)
         real = pulses.k != -2  # a spurious pulse on the LIDAR line would also be detected (none are injected)
-        self.clock = PulseLockedClock(ctx.clocks["lidar"], detected[real], pulses.second[real])
+        if "lidar_sync_unplugged" in ctx.faults:
+            real[:] = False
+            ctx.faults.note("lidar_sync_unplugged", pulses_not_seen=int(pulses.rise_ns.size))
+        self.clock: PulseLockedClock | UnlockedClock = (
+            PulseLockedClock(ctx.clocks["lidar"], detected[real], pulses.second[real]) if real.any()
+            else UnlockedClock(ctx.clocks["lidar"]))
         self.period_ns = NS_PER_S // spec.rate_hz
         self.next_frame_ns = ctx.t_start_ns + int(ctx.rng("lidar/phase").integers(0, self.period_ns))
         self.frame_id = int(ctx.rng("lidar/frame_id").integers(0, 60000))
@@ -66,8 +91,9 @@ class OusterPublisher:
             self.index = ctx.truth.table("truth/lidar/index", SCAN_INDEX)
         self.status_truth = ctx.truth.table("truth/lidar/time_status", STATUS_TRUTH)
         (ctx.truth.path / "truth" / "clocks").mkdir(parents=True, exist_ok=True)
-        lock = {"second_offset": self.clock.second_offset, "lock_t_ns": self.clock.lock_t_ns,
-                "pulse_detect_t_ns": detected[real].tolist(), "pulse_second": pulses.second[real].tolist()}
+        lock = {"locked": bool(real.any()), "second_offset": self.clock.second_offset,
+                "lock_t_ns": self.clock.lock_t_ns, "pulse_detect_t_ns": detected[real].tolist(),
+                "pulse_second": pulses.second[real].tolist()}
         ctx.truth.add_file("truth/clocks", "lidar_locked.json").write_text(json.dumps(lock))
 
     def publish(self, t0_ns: int, t1_ns: int) -> None:
@@ -101,7 +127,8 @@ class OusterPublisher:
         col_t = column_times_ns(frame_start_ns, self.info)
         col_dev = self.clock.to_device(col_t)
         frame, truth = render_scan(self.scene.world, self.info, BODY_T_LIDAR, self.ctx.trajectory, col_t, col_dev,
-                                   self.frame_id, self.ctx.rng("lidar/noise"), rays=self.rays)
+                                   self.frame_id, self.ctx.rng("lidar/noise"), rays=self.rays,
+                                   noise=self.ctx.preset.lidar.noise)
         packets = scan_packets(self.info, frame)
         per = self.info.format.columns_per_packet
         last_col_t = col_t[per - 1::per]
@@ -117,7 +144,8 @@ class OusterPublisher:
                 recorded += 1
             self.packet_index += 1
         self.ctx.truth.write_npz("truth/lidar/scans", f"scan_{self.frame_id:06d}", compressed=True,
-                                 range_m=truth.range_m.astype(np.float32), column_t_ns=col_t,
+                                 range_m=truth.range_m.astype(np.float32), range_mm=truth.range_mm,
+                                 return_status=truth.return_status, column_t_ns=col_t,
                                  column_t_dev_ns=col_dev, frame_id=np.int64(self.frame_id),
                                  dynamic_mask=truth.is_dynamic)
         self.index.append({"frame_id": [self.frame_id], "first_column_t_ns": [col_t[0]],

@@ -81,3 +81,29 @@ def test_missing_inputs_and_ambiguous_tolerances_are_config_errors(mini_run: Pat
     with pytest.raises(ConfigError, match=r"rig\.yaml: coded_pps\.width_tol_ns=5000000"):
         clock_sync(mini_decoded, mini_run, tmp_path / "b", bad)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_an_ouster_that_never_locks_is_a_clear_error(tmp_path: Path):
+    """SYNC_PULSE_IN unplugged (fault `lidar_sync_unplugged`): every timestamp is free-running and no poll says
+    locked, so there is no lock to carry the column clock across: the LiDAR is an error entry (report and manifest
+    warning) naming the cause, its streams are left out, the other sensors are synced."""
+    from stages.simulate.presets import get_preset
+    from stages.simulate.run import simulate
+    from tests.helpers.stage_runs import decode_run
+
+    run = tmp_path / "run"
+    simulate(get_preset("mini", 14.0).with_camera_pixels(False), 0, ("lidar_sync_unplugged",), run)
+    decoded = decode_run(run, tmp_path / "decoded")
+    params = ClockSyncParams(qa_figures=False)
+    assert clock_sync(decoded, run, tmp_path / "synced", params, run / "truth") == 0
+    assert clock_sync(decoded, run, tmp_path / "strict", replace(params, strict=True)) == 1
+    syn = open_shards(tmp_path / "synced")
+    rep = api.clock_report(syn)
+    lidar = rep["sensors"]["lidar"]
+    assert lidar["status"] == "error" and "never locked to a SYNC_PULSE_IN pulse" in lidar["error"]
+    assert any("'lidar' not synced" in w and "never locked" in w for w in syn.manifest["warnings"])
+    assert syn.manifest["qa"]["skipped_streams"]["lidar/scans"] == "sensor 'lidar' not synced"
+    for sensor in ("imu", "cam0", "event_camera_0"):
+        assert rep["sensors"][sensor]["status"] == "ok", sensor
+    with pytest.raises(ShardError):
+        api.lidar_scan_index(syn, "lidar")

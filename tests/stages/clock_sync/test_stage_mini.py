@@ -48,33 +48,69 @@ def test_event_cd_and_trigger_times(mini):
     assert truth.rms_us(_col(trig, "t_ns") - tt["t_ns"][j]) <= 20.0
 
 
+# Pre-lock columns (before the Ouster's first sync pulse): the error is the lock pulse's detection jitter (Ouster
+# sync input 10 us, 1 sigma; the lock re-labels the oscillator at the *detected* pulse, one sample, so it is
+# nearly the same for every pre-lock column: bounded at 4 sigma) plus the oscillator rate's error over the
+# pre-lock span (the rate is measured over the ~11 post-lock pulse seconds to ~1-2 ppm; 5 ppm allowed) --
+# without that rate the skew alone (30 ppm here, up to 100 ppm) would cost 90 us at 3 s.
+PRE_LOCK_JITTER_US = 10.0
+PRE_LOCK_RATE_PPM = 5.0
+
+
 def test_lidar_column_times_and_lock(mini):
     run, dec, syn, truth = mini
     lock = json.loads((run / "truth" / "clocks" / "lidar_locked.json").read_text())
     index = api.lidar_scan_index(syn, "lidar")
     frame_of = dict(zip(_col(index, "scan").tolist(), _col(index, "frame_id").tolist(), strict=True))
-    errs, n_pre, n_unmapped_post, n_scans = [], 0, 0, 0
-    for got in api.iter_lidar_column_times(syn, "lidar"):
+    errs, pre_errs, n_pre, n_unmapped, n_scans, spans = [], [], 0, 0, 0, []
+    for row, got in enumerate(api.iter_lidar_column_times(syn, "lidar")):
         raw = dec.npz("lidar/scans", f"scan_{got.scan:06d}")
         with np.load(run / "truth" / "lidar" / "scans" / f"scan_{frame_of[got.scan]:06d}.npz") as t:
             true_t = t["column_t_ns"][raw["measurement_id"]]
         valid = (raw["status"] & 1) > 0
         pre = valid & (true_t < lock["lock_t_ns"])
-        mapped = got.mapped
         n_pre += int(pre.sum())
-        n_unmapped_post += int((valid & ~pre & ~mapped).sum())
+        n_unmapped += int((valid & ~got.mapped).sum())
+        assert int(got.mapped.sum()) == int(_col(index, "n_mapped_columns")[row])
         n_scans += 1
-        assert not (pre & mapped).any(), "a free-running (pre-lock) column was mapped"
-        errs.append((got.t_ns - true_t)[mapped])
+        np.testing.assert_array_equal(got.pre_lock, pre)  # exactly the free-running columns are flagged
+        assert (got.extrapolated[pre]).all()
+        assert bool(_col(index, "pre_lock")[row]) == bool(pre.any())
+        assert int(_col(index, "n_pre_lock_columns")[row]) == int(pre.sum())
+        post = got.mapped & ~got.pre_lock
+        errs.append((got.t_ns - true_t)[post])
+        pre_errs.append((got.t_ns - true_t)[pre])
+        spans.append(lock["lock_t_ns"] - true_t[pre])
     assert n_scans == index.num_rows
-    err = np.concatenate(errs)
-    print(f"lidar columns: RMS {truth.rms_us(err):.2f} us, max {np.abs(err).max() / 1e3:.1f} us, "
-          f"{n_pre} pre-lock columns left unmapped")
-    assert n_pre > 0 and n_unmapped_post == 0
+    err, pre_err = np.concatenate(errs), np.concatenate(pre_errs)
+    span_s = float(np.concatenate(spans).max()) / NS_PER_S
+    print(f"lidar columns: RMS {truth.rms_us(err):.2f} us, max {np.abs(err).max() / 1e3:.1f} us; {n_pre} pre-lock "
+          f"columns ({int(_col(index, 'pre_lock').sum())} scans, {span_s:.2f} s before the lock): RMS "
+          f"{truth.rms_us(pre_err):.2f} us, max {np.abs(pre_err).max() / 1e3:.1f} us")
+    assert n_pre > 20_000 and n_unmapped == 0, "every valid column of every scan has a main time"
     assert truth.rms_us(err) <= 50.0
     assert np.abs(err).max() <= 150_000
-    first = _col(index, "first_t_ns")
-    assert np.all(first[first >= 0] <= _col(index, "last_t_ns")[first >= 0])
+    bound_us = 4 * PRE_LOCK_JITTER_US + PRE_LOCK_RATE_PPM * span_s
+    assert np.abs(pre_err).max() / 1e3 <= bound_us
+    assert truth.rms_us(pre_err) <= 4 * PRE_LOCK_JITTER_US
+    first, last = _col(index, "first_t_ns"), _col(index, "last_t_ns")
+    assert (_col(index, "n_mapped_columns") > 0).all() and np.all(first <= last)
+    assert (first[_col(index, "pre_lock")] < 0).all(), "pre-lock scans lie before main second 0"
+    # the map and its estimated error are reported, the measured error is in qa.accuracy
+    entry = api.clock_report(syn)["sensors"]["lidar"]
+    info = entry["pre_lock"]
+    assert info["mapped_columns"] == n_pre and info["grid_residual_rms_ns"] < 10
+    knots = truth.table("clocks/lidar")  # the oscillator's true rate around the lock (ppm)
+    near = np.abs(knots["t_ns"] - lock["lock_t_ns"]) <= 3 * NS_PER_S
+    d, t = knots["t_dev_ns"][near], knots["t_ns"][near]
+    true_ppm = ((d[-1] - d[0]) / (t[-1] - t[0]) - 1) * 1e6
+    assert info["oscillator_rate_ppm"] == pytest.approx(true_ppm, abs=PRE_LOCK_RATE_PPM)
+    assert 0 < info["estimated_error_rms_us"] <= 3 * PRE_LOCK_JITTER_US
+    assert truth.rms_us(pre_err) <= 3 * info["estimated_error_rms_us"]  # the estimate is 1 sigma
+    assert entry["accuracy"]["pre_lock"]["columns"] == n_pre
+    qa = syn.manifest["qa"]["accuracy"]
+    assert qa["lidar pre-lock column time RMS error (us)"] == pytest.approx(truth.rms_us(pre_err), abs=0.01)
+    assert syn.manifest["streams"]["lidar/scans"]["info"]["pre_lock"]["scans"] == int(_col(index, "pre_lock").sum())
 
 
 def test_imu_samples_and_rgb_frames(mini):
@@ -198,7 +234,8 @@ def test_accuracy_against_truth_in_report_and_manifest(mini):
     rep = api.clock_report(syn)
     acc = syn.manifest["qa"]["accuracy"]
     bounds_us = {"event_camera_0": 20.0, "cam0": 200.0, "imu": 100.0, "lidar": 50.0, "host": 5_000.0}
-    assert set(acc) == {f"{s} clock {m} error (us)" for s in bounds_us for m in ("RMS", "max")}
+    assert set(acc) == ({f"{s} clock {m} error (us)" for s in bounds_us for m in ("RMS", "max")}
+                        | {f"lidar pre-lock column time {m} error (us)" for m in ("RMS", "max")})
     for sensor, bound in bounds_us.items():
         entry = rep["host"]["accuracy"] if sensor == "host" else rep["sensors"][sensor]["accuracy"]
         print(f"{sensor}: clock RMS {entry['rms_us']:.3f} us, max {entry['max_abs_us']:.3f} us "

@@ -1,4 +1,5 @@
-"""Ouster model: metadata parses with its profile, packets decode with ouster-sdk to the true geometry."""
+"""Ouster model: metadata parses with its profile, packets decode with ouster-sdk to the true geometry (exact
+model) or to the reported noisy ranges (the OS1 noise model, whose statistics are checked here)."""
 
 import json
 
@@ -7,12 +8,20 @@ import pytest
 from ouster.sdk import core
 
 from stages.simulate.lidar import (
+    RETURN_DROPOUT,
+    RETURN_GRAZING,
+    RETURN_NO_SURFACE,
+    RETURN_OK,
+    RETURN_OUT_OF_RANGE,
+    RNG19_MAX_MM,
     LidarRays,
     column_times_ns,
+    measure_ranges,
     ouster_metadata_json,
     render_scan,
     scan_packets,
 )
+from stages.simulate.presets import EXACT_LIDAR, OS1_NOISE
 from stages.simulate.rig_geometry import BODY_T_LIDAR
 from stages.simulate.trajectory import Trajectory
 from stages.simulate.world import World
@@ -128,21 +137,72 @@ def test_sweep_is_rendered_per_column_time(info: core.SensorInfo, scan: dict) ->
     assert shift[cols < 10].max() < 0.05
 
 
-def test_range_noise_and_input_checks(info: core.SensorInfo, scan: dict) -> None:
-    noisy, truth = render_scan(
-        scan["world"],
-        info,
-        BODY_T_LIDAR,
-        scan["traj"],
-        scan["t_col"],
-        scan["t_dev"],
-        78,
-        np.random.default_rng(1),
-        range_noise_m=0.02,
-    )
-    r = noisy.field(core.ChanField.RANGE).astype(np.float64) / 1000.0
-    ok = r > 0
-    assert np.std(r[ok] - truth.range_m[ok]) == pytest.approx(0.02, rel=0.1)
+@pytest.fixture(scope="module")
+def noisy(info: core.SensorInfo, scan: dict) -> tuple[core.LidarFrame, object]:
+    """The same sweep read by the OS1 noise model of the presets."""
+    return render_scan(scan["world"], info, BODY_T_LIDAR, scan["traj"], scan["t_col"], scan["t_dev"], 78,
+                       np.random.default_rng(1), rays=LidarRays.from_info(info), noise=OS1_NOISE)
+
+
+def test_noisy_packets_hold_the_reported_ranges(info: core.SensorInfo, noisy) -> None:
+    frame, truth = noisy
+    decoded, _, _ = _decode(info, scan_packets(info, frame))
+    rng_mm = decoded.field(core.ChanField.RANGE).astype(np.uint32)
+    np.testing.assert_array_equal(rng_mm, truth.range_mm)  # what truth says the packets hold, bit for bit
+    assert rng_mm.max() <= RNG19_MAX_MM
+    np.testing.assert_array_equal(rng_mm > 0, truth.return_status == RETURN_OK)
+    ret = rng_mm > 0
+    assert 0.5 < ret.mean() < 0.98
+    # the noise is a range error only: the decoded points lie on the true beams, off by the range noise
+    err = np.abs(rng_mm[ret] / 1000.0 - truth.range_m[ret])
+    assert err.max() < 6 * OS1_NOISE.range_std_far_m
+    assert (decoded.field(core.ChanField.REFLECTIVITY)[~ret] == 0).all()
+    assert (decoded.field(core.ChanField.SIGNAL)[~ret] == 0).all()
+
+
+def test_noise_statistics_match_the_preset(noisy) -> None:
+    """Std per range band within +-20 % of the preset's value, zero mean, the drop-out rate, the limits."""
+    _, truth = noisy
+    noise = OS1_NOISE
+    ret = truth.range_mm > 0
+    err = truth.range_mm.astype(np.float64) / 1000.0 - truth.range_m
+    near = ret & (truth.range_m <= noise.near_range_m)
+    far = ret & (truth.range_m > noise.near_range_m)
+    assert near.sum() > 5000 and far.sum() > 2000
+    for band, std in ((near, noise.range_std_near_m), (far, noise.range_std_far_m)):
+        assert np.std(err[band]) == pytest.approx(std, rel=0.2)
+        assert abs(np.mean(err[band])) < 0.1 * std
+    status = truth.return_status
+    candidates = (status == RETURN_OK) | (status == RETURN_DROPOUT)  # returns the sensor would have had
+    rate = (status == RETURN_DROPOUT).sum() / candidates.sum()
+    assert rate == pytest.approx(noise.dropout_rate, rel=0.2)
+    # no return beyond the range limit or at grazing incidence; the grazing cutoff does remove returns
+    assert (truth.range_m[ret] <= noise.max_range_m).all() and (truth.range_mm[ret] <= noise.max_range_m * 1000).all()
+    assert (truth.range_m[ret] >= noise.min_range_m).all()
+    cutoff = np.cos(np.deg2rad(noise.grazing_cutoff_deg))
+    assert (truth.cos_incidence[ret] >= cutoff).all()
+    grazing = np.isfinite(truth.range_m) & (truth.cos_incidence < cutoff)
+    assert grazing.sum() > 100 and (status[grazing] != RETURN_OK).all()
+    assert (status[~np.isfinite(truth.range_m)] == RETURN_NO_SURFACE).all()
+
+
+def test_measure_ranges_is_seeded_and_keeps_the_field_limits() -> None:
+    true = np.array([[0.3, 0.6, 10.0, 119.99, 125.0, np.inf, 50.0, 600.0]])
+    cos = np.array([[1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.01, 1.0]])
+    a = measure_ranges(true, cos, OS1_NOISE, np.random.default_rng(5))
+    b = measure_ranges(true, cos, OS1_NOISE, np.random.default_rng(5))
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    mm, status = a
+    assert mm.dtype == np.uint32 and status.dtype == np.uint8
+    assert status[0, 0] == RETURN_OUT_OF_RANGE and status[0, 4] == RETURN_OUT_OF_RANGE
+    assert status[0, 5] == RETURN_NO_SURFACE and status[0, 6] == RETURN_GRAZING and status[0, 7] == RETURN_OUT_OF_RANGE
+    assert (mm[status != RETURN_OK] == 0).all() and (mm[status == RETURN_OK] >= 1).all()
+    exact, st = measure_ranges(true, cos, EXACT_LIDAR, np.random.default_rng(5))
+    np.testing.assert_array_equal(exact[st == RETURN_OK], np.rint(true[st == RETURN_OK] * 1000).astype(np.uint32))
+
+
+def test_input_checks(info: core.SensorInfo, scan: dict) -> None:
     with pytest.raises(ValueError, match="column_t_dev_ns"):
         render_scan(
             scan["world"],

@@ -18,6 +18,7 @@ from pipeline.bags import BagReader
 from pipeline.errors import BagTruncatedError
 from pipeline.rig_bundle import load_rig
 from pipeline.shards import open_shards
+from stages.simulate.presets import get_preset
 
 import evt3  # isort: skip  (the independent PyPI decoder)
 
@@ -76,16 +77,36 @@ def test_ouster_sdk_decodes_every_packet_into_complete_frames_matching_truth(min
     index = _truth(mini_run, "lidar/index")
     assert len(frames) == len(index["frame_id"]) - 1  # the batcher releases a frame when the next one starts
     shards = open_shards(mini_run, stage="simulate")
+    noise = get_preset("mini").lidar.noise
+    errs: dict[bool, list[np.ndarray]] = {True: [], False: []}
+    n_status = np.zeros(5, np.int64)
     for fr in frames:
         truth = shards.npz("truth/lidar/scans", f"scan_{fr.frame_id:06d}")
         assert fr.complete() and (np.asarray(fr.status) & 1).all()
         np.testing.assert_array_equal(np.asarray(fr.timestamp).astype(np.int64), truth["column_t_dev_ns"])
         rng_mm = fr.field(core.ChanField.RANGE).astype(np.int64)
+        np.testing.assert_array_equal(rng_mm, truth["range_mm"])  # the packets hold the reported (noisy) ranges
         true_m = truth["range_m"].astype(np.float64)
+        status = truth["return_status"]
         returned = rng_mm > 0
+        np.testing.assert_array_equal(returned, status == 0)
         assert returned.mean() > 0.5  # a rich scene: most beams hit something
-        err_mm = np.abs(rng_mm[returned] - true_m[returned] * 1000.0)
-        assert err_mm.max() <= 0.51 + 1e-3 * true_m[returned].max()  # 1 mm profile resolution (float32 truth)
+        # within the noise model: the range differs from the exact one by the Gaussian noise (< 6 sigma)
+        err_m = rng_mm[returned] / 1000.0 - true_m[returned]
+        assert np.abs(err_m).max() <= 6 * noise.range_std_far_m
+        assert true_m[returned].max() <= noise.max_range_m and rng_mm.max() <= noise.max_range_m * 1000
+        near = true_m[returned] <= noise.near_range_m
+        errs[True].append(err_m[near])
+        errs[False].append(err_m[~near])
+        n_status += np.bincount(status.ravel(), minlength=5)[:5]
+    std_near, std_far = (float(np.std(np.concatenate(errs[k]))) for k in (True, False))
+    dropout = n_status[4] / (n_status[0] + n_status[4])
+    print(f"mini LiDAR noise: std {std_near * 1e3:.2f} mm (<= {noise.near_range_m:.0f} m), {std_far * 1e3:.2f} mm "
+          f"(beyond); drop-out {dropout:.4f}; status counts {n_status.tolist()}")
+    assert std_near == pytest.approx(noise.range_std_near_m, rel=0.2)
+    assert std_far == pytest.approx(noise.range_std_far_m, rel=0.2)
+    assert dropout == pytest.approx(noise.dropout_rate, rel=0.2)
+    assert n_status[3] > 0  # grazing returns are removed
 
 
 def _event_packets(run: Path, topic: str) -> bytes:
@@ -211,6 +232,31 @@ def test_same_seed_gives_identical_bytes_and_other_seeds_differ(
     assert clocks[0] != clocks[1]
 
 
+def test_pixel_less_recording_keeps_every_timing_topic_and_the_same_seed_gives_the_same_bytes(tmp_path: Path) -> None:
+    """`camera_pixels=False`: the LiDAR is rendered (with its noise), the cameras publish timing and metadata only;
+    two runs with one seed are byte-identical (the LiDAR noise is seeded)."""
+    from stages.simulate.run import simulate
+
+    preset = get_preset("mini", 8.0).with_camera_pixels(False)
+    counts = simulate(preset, 1, (), tmp_path / "a")
+    simulate(preset, 1, (), tmp_path / "b")
+    assert _file_bytes(tmp_path / "a") == _file_bytes(tmp_path / "b")
+    assert "/cam_sync/cam0/image_raw/ffmpeg" not in counts
+    assert counts["/cam_sync/cam0/meta"] == 500 and counts["/lidar_packets"] == 80 * 64
+    for topic in ("/event_camera_0/events", "/vectornav/imu", "/vectornav/raw/time", "/ouster_time_status",
+                  "/ublox_gps_node/fix", "/from_can_bus"):
+        assert counts[topic] > 0, topic
+    run = open_shards(tmp_path / "a", stage="simulate")
+    assert run.manifest["params"]["preset"]["camera_pixels"] is False
+    assert run.streams["bag"]["info"]["camera_pixels"] is False
+    assert "truth/cam0/depth_flow" not in run.streams
+    assert run.read_table("truth/event_camera_0/cd").num_rows == 0
+    assert run.read_table("truth/event_camera_0/trigger").num_rows > 0
+    scan = run.npz("truth/lidar/scans", f"scan_{_truth(tmp_path / 'a', 'lidar/index')['frame_id'][40]:06d}")
+    hit = scan["range_mm"] > 0
+    assert (scan["range_mm"][hit] != np.rint(scan["range_m"][hit] * 1000)).mean() > 0.9  # noisy, not exact
+
+
 def test_sync_faults_appear_in_the_bag_as_documented(sync_faults_run: Path) -> None:
     applied = json.loads((sync_faults_run / "truth" / "faults.json").read_text())
     pulses = _truth(sync_faults_run, "pulses")
@@ -287,7 +333,8 @@ def test_bad_simulate_arguments_are_clear_errors_and_leave_nothing(tmp_path: Pat
     out = tmp_path / "x"
     for args, message in ((["--preset", "mini", "--duration", "5"], "needs at least 8 s"),
                           (["--preset", "sync", "--faults", "cold"], "unknown fault 'cold'"),
-                          (["--preset", "sync", "--duration", "8", "--faults", "spurious_edges"], "--duration 13")):
+                          (["--preset", "sync", "--duration", "8", "--faults", "spurious_edges"], "--duration 13"),
+                          (["--preset", "full", "--no-camera-pixels", "--duration", "5"], "needs at least 8 s")):
         result = runner.invoke(octo, ["simulate", "--seed", "0", *args, "--out", str(out)])
         assert isinstance(result.exception, ConfigError) and message in str(result.exception), result.output
     result = runner.invoke(octo, ["simulate", "--preset", "huge", "--seed", "0", "--out", str(out)])
