@@ -3,7 +3,8 @@
 - `readout: lidar` (default): for each LiDAR scan, the left RGB frame nearest the scan's reference time, and the
   sample is that frame's mid-exposure time (`t_ns` of the synced frame table). The reference time of a scan is
   its end (`last_t_ns`, the main time of its last mapped column: the deskew reference of the reference pipeline,
-  REFERENCE_PIPELINE 4.6). Scans without a main time (before the LiDAR's sync lock) or without an RGB frame
+  REFERENCE_PIPELINE 4.6). Scans without a main time (no mapped column; scans recorded before the LiDAR's
+  sync lock are mapped by clock sync and have one, possibly negative) or without an RGB frame
   within `max_pair_gap_ns` get no sample; two scans paired with the same frame get one sample (the first scan);
   both are counted.
 - `readout: rate`: the grid ``k * 1e9 / rate_hz`` ns on the main clock (k integer), from the first to the last
@@ -54,17 +55,19 @@ def nearest(sorted_t: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(np.abs(sorted_t[j] - t) < np.abs(t - sorted_t[lo]), j, lo).astype(np.int64)
 
 
-def lidar_samples(scan: np.ndarray, scan_ref_ns: np.ndarray, frame: np.ndarray, frame_t_ns: np.ndarray,
-                  max_gap_ns: int) -> tuple[SampleTable, dict[str, int]]:
+def lidar_samples(scan: np.ndarray, scan_ref_ns: np.ndarray, scan_has_time: np.ndarray, frame: np.ndarray,
+                  frame_t_ns: np.ndarray, max_gap_ns: int) -> tuple[SampleTable, dict[str, int]]:
     """Samples of `readout: lidar` (module docstring) and the counts of scans left out.
 
-    scan, scan_ref_ns: (L,) int64 scan numbers and reference main times (-1: none); frame, frame_t_ns: (F,) int64
-    left-RGB frame indices and mid-exposure main times (any order).
+    scan, scan_ref_ns: (L,) int64 scan numbers and reference main times (negative before main second 0: scans
+    recorded before the Ouster's sync lock are mapped too); scan_has_time: (L,) bool, the scan has mapped columns
+    (clock sync's `n_mapped_columns > 0`); frame, frame_t_ns: (F,) int64 left-RGB frame indices and mid-exposure
+    main times (any order).
     """
     order = np.argsort(frame_t_ns, kind="stable")
     ft, fi = np.asarray(frame_t_ns, np.int64)[order], np.asarray(frame, np.int64)[order]
     ref = np.asarray(scan_ref_ns, np.int64)
-    has_time = ref >= 0
+    has_time = np.asarray(scan_has_time, dtype=bool)
     j = nearest(ft, ref)
     ok = has_time & (j >= 0)
     gap = np.where(ok, np.abs(ft[np.maximum(j, 0)] - ref) if ft.size else 0, np.iinfo(np.int64).max)

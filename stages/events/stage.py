@@ -83,7 +83,8 @@ def _output_samples(params: EventsParams, synced: Any, rig: RigBundle, rgb_cam: 
         index = sync_api.lidar_scan_index(synced, lidar)
     except ShardError as err:
         raise ConfigError(f"{err}; readout: lidar needs the LiDAR scan times (or set events.readout: rate)") from None
-    table, counts = lidar_samples(index["scan"].to_numpy(), index["last_t_ns"].to_numpy(), rgb_frame, rgb_t_ns,
+    table, counts = lidar_samples(index["scan"].to_numpy(), index["last_t_ns"].to_numpy(),
+                                  index["n_mapped_columns"].to_numpy() > 0, rgb_frame, rgb_t_ns,
                                   params.max_pair_gap_ns)
     for key, n in counts.items():
         shards.count("samples", key, n)

@@ -49,12 +49,13 @@ def test_lidar_pairing_rules() -> None:
     frame_t = frame * 10 * NS_PER_MS + 1_000  # 100 Hz, mid-exposure
     scans = np.array([0, 1, 2, 3, 4])
     ends = np.array([-1, 14 * NS_PER_MS, 16 * NS_PER_MS, 95 * NS_PER_MS, 400 * NS_PER_MS])
-    table, counts = lidar_samples(scans, ends, frame, frame_t, max_gap_ns=20 * NS_PER_MS)
+    table, counts = lidar_samples(scans, ends, ends != -1, frame, frame_t, max_gap_ns=20 * NS_PER_MS)
     # scan 1 -> frame 1 (10 ms), scan 2 -> frame 2 (20 ms), scan 3 -> frame 9; scan 0: no time; scan 4: too far
     assert table.rgb_frame.tolist() == [1, 2, 9] and table.lidar_scan.tolist() == [1, 2, 3]
     assert table.t_ns.tolist() == frame_t[[1, 2, 9]].tolist()
     assert counts == {"scans": 5, "scans_without_time": 1, "scans_without_rgb_frame": 1, "scans_sharing_a_frame": 0}
-    _, counts = lidar_samples(np.array([0, 1]), np.array([14, 15]) * NS_PER_MS, frame, frame_t, NS_PER_MS * 20)
+    ends = np.array([14, 15]) * NS_PER_MS
+    _, counts = lidar_samples(np.array([0, 1]), ends, ends > 0, frame, frame_t, NS_PER_MS * 20)
     assert counts["scans_sharing_a_frame"] == 1
 
 
