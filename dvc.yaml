@@ -47,6 +47,25 @@ stages:
       outs:
         - data/${item}/synced
 
+  odometry:
+    foreach: ${sequences}
+    do:
+      cmd: octo odometry data/${item} --params params.yaml
+      deps:
+        - data/${item}/decoded
+        - data/${item}/synced
+        - data/${item}/raw
+        - stages/odometry
+        - stages/decode
+        - stages/clock_sync
+        - stages/simulate
+        - schemas
+        - pipeline
+      params:
+        - odometry
+      outs:
+        - data/${item}/odometry
+
   events:
     foreach: ${sequences}
     do:
@@ -71,6 +90,7 @@ stages:
         - data/${item}/raw
         - data/${item}/decoded
         - data/${item}/synced
+        - data/${item}/odometry
         - data/${item}/events
         - stages/report
         - schemas

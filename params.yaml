@@ -31,6 +31,17 @@ clock_sync:
   event_strategy: on_read
   qa_figures: true
 
+# Odometry (stages/odometry/params.py: OdometryParams): a backend's first pass, then offline refinement (local-map
+# registration with per-point deskew, gyro rotation, white-jerk smoothing), `refine_passes` times.
+odometry:
+  backend: kiss_icp
+  min_range_m: 1.0
+  max_range_m: 100.0
+  voxel_size_m: 1.0
+  refine_passes: 2
+  imu_rotation: true
+  smooth: true
+
 # Event filter bank (stages/events/params.py: EventsParams; the paper's appendix values): denoise, leaky
 # integrators, gamma, normalisation, read out at the left RGB frame paired with each LiDAR scan.
 events:

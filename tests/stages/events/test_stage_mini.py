@@ -54,9 +54,10 @@ def test_samples_are_rgb_mid_exposure_times_of_lidar_scans(events_mini: Path, ev
     t_of = dict(zip(frames["frame"], frames["t_ns"]))
     index = lidar_scan_index(events_inputs["synced"], "lidar").to_pydict()
     end_of = dict(zip(index["scan"], index["last_t_ns"]))
+    mapped = dict(zip(index["scan"], index["n_mapped_columns"]))  # pre-lock scans have negative times: not the sign
     ft = np.array(frames["t_ns"])
-    paired = {int(ft[np.argmin(np.abs(ft - t))]) for t in end_of.values()
-              if t >= 0 and np.min(np.abs(ft - t)) <= EventsParams().max_pair_gap_ns}
+    paired = {int(ft[np.argmin(np.abs(ft - t))]) for scan, t in end_of.items()
+              if mapped[scan] > 0 and np.min(np.abs(ft - t)) <= EventsParams().max_pair_gap_ns}
     assert len(bank) == len(paired) > 100 and set(bank.t_ns.tolist()) == paired
     assert np.all(np.diff(bank.t_ns) > 0)
     for i in range(len(bank)):
