@@ -11,11 +11,12 @@ from pipeline.stage_contract import Stage
 from stages.clock_sync import STAGE as CLOCK_SYNC
 from stages.decode import STAGE as DECODE
 from stages.events import STAGE as EVENTS
+from stages.ground_truth import STAGE as GROUND_TRUTH
 from stages.odometry import STAGE as ODOMETRY
 from stages.report import report_stage
 from stages.simulate import STAGE as SIMULATE
 
-_PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC, ODOMETRY, EVENTS)
+_PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC, ODOMETRY, GROUND_TRUTH, EVENTS)
 REPORT = report_stage(tuple(dict.fromkeys(s.output for s in _PRODUCERS)))
 
 STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT)}

@@ -6,6 +6,9 @@
     for scan in iter_deskewed_scans("data/mini/odometry"):
         scan.xyz_body_m, scan.valid                 # (H,W,3) float32 body frame at scan.t_ns, (H,W) bool
 
+`ScanGeometry.from_sensor_info(info)` is the sensor's XYZ lookup table (beam directions, staggered) the points
+were made with.
+
 Frames: body x forward, y left, z up (the rig's); world = body at the first scan; `a_T_b` maps b points to a.
 Times outside the trajectory's span are an `OctoError` (ask inside `trajectory_span`).
 """
@@ -30,10 +33,11 @@ from stages.odometry.layout import (
     STAGE_NAME,
     poses_from_table,
 )
+from stages.odometry.points import ScanGeometry
 from stages.odometry.trajectory import Trajectory
 
-__all__ = ["DeskewedScan", "Trajectory", "iter_deskewed_scans", "odometry_report", "open_odometry", "poses_table",
-           "read_deskewed_scan", "scan_index", "trajectory", "trajectory_span"]
+__all__ = ["DeskewedScan", "ScanGeometry", "Trajectory", "iter_deskewed_scans", "odometry_report", "open_odometry",
+           "poses_table", "read_deskewed_scan", "scan_index", "trajectory", "trajectory_span"]
 
 Odometry = str | Path | ShardSet
 

@@ -1,18 +1,22 @@
-"""Shared state of one simulation run: preset, time span, trajectory, Teensy edges, clocks, recorder, truth."""
+"""Shared state of one simulation run: preset, time span, trajectory, Teensy edges, clocks, recorder, truth, and
+the sampling schedules every publisher and truth writer reads (`stages.simulate.schedule`, decided once)."""
 
 from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from pipeline.shards import ShardWriter
 from schemas.rig import PpsProtocol
+from schemas.units import NS_PER_S
 from stages.simulate.clocks import DeviceClock, host_record_latency_ns
 from stages.simulate.faults import FaultPlan
 from stages.simulate.presets import Preset
 from stages.simulate.recorder import Recorder
+from stages.simulate.schedule import FrameSchedule, LidarSchedule, depth_truth_frames
 from stages.simulate.teensy import LineEdges
 from stages.simulate.trajectory import Trajectory
 
@@ -36,6 +40,7 @@ class SimContext:
     protocol: PpsProtocol = field(default_factory=PpsProtocol)
     _rngs: dict[str, np.random.Generator] = field(default_factory=dict)
     _last_record: dict[str, int] = field(default_factory=dict)
+    _frames: dict[str, FrameSchedule] = field(default_factory=dict)
 
     @property
     def host(self) -> DeviceClock:
@@ -47,6 +52,28 @@ class SimContext:
         if name not in self._rngs:
             self._rngs[name] = np.random.default_rng([self.seed, zlib.crc32(name.encode())])
         return self._rngs[name]
+
+    @cached_property
+    def lidar_schedule(self) -> LidarSchedule:
+        """The Ouster's scan times for the whole recording (phase from `rng("lidar/phase")`, drawn once)."""
+        spec = self.preset.lidar
+        return LidarSchedule.draw(self.t_start_ns, self.t_end_ns, spec.cols, spec.rate_hz, self.rng("lidar/phase"))
+
+    def camera_frames(self, name: str) -> FrameSchedule:
+        """Every frame of FLIR camera `name` (RGB_L triggers, exposure phase from `rng("<name>/exposure")`)."""
+        if name not in self._frames:
+            phase = float(self.rng(f"{name}/exposure").uniform(0, 2 * np.pi))
+            self._frames[name] = FrameSchedule(self.edges["RGB_L"].rise_ns, self.t_start_ns, phase,
+                                               NS_PER_S // self.protocol.trigger_hz)
+        return self._frames[name]
+
+    @cached_property
+    def depth_truth_frames(self) -> np.ndarray:
+        """Sorted int64 indices of the left RGB camera's frames that get depth/flow truth (empty when none is
+        written): the frame nearest each scan end (`schedule.depth_truth_frames`)."""
+        if not self.preset.writes_depth_truth:
+            return np.empty(0, dtype=np.int64)
+        return depth_truth_frames(self.lidar_schedule, self.camera_frames(self.preset.left_rgb_camera.name))
 
     def record_ns(self, t_ns: np.ndarray, name: str) -> np.ndarray:
         """Bag record times (host clock, int64 ns) of data of driver `name` available at main times `t_ns`

@@ -21,10 +21,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
-from schemas.units import NS_PER_S
 from stages.simulate.kernels import dot_rows
 from stages.simulate.mesh import CLASS_ID
 from stages.simulate.presets import EXACT_LIDAR, LidarNoise
+from stages.simulate.schedule import scan_column_times_ns
 from stages.simulate.world import SUN_DIR_WORLD, World
 
 if TYPE_CHECKING:
@@ -120,9 +120,7 @@ def ouster_metadata_json(rows: int = 64, cols: int = 1024, rate_hz: int = 10, se
 
 def column_times_ns(frame_start_ns: int, info: core.SensorInfo) -> np.ndarray:
     """(W,) int64 firing time of each column of a frame that starts at frame_start_ns (evenly spaced)."""
-    w = info.format.columns_per_frame
-    period_ns = NS_PER_S // info.format.fps
-    return np.int64(frame_start_ns) + (np.arange(w, dtype=np.int64) * period_ns) // w
+    return scan_column_times_ns(frame_start_ns, info.format.columns_per_frame, info.format.fps)
 
 
 @dataclass(frozen=True)

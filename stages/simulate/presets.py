@@ -10,8 +10,11 @@ Assumptions (documented here because the real rig does not fix them):
   before the Teensy's START; so the first block's coded seconds 0..5 are inside the recording.
 - Presets with one camera of a kind use `cam0` / `event_camera_0` and give it the role `left` (the ground-truth
   reference camera); `full` follows the real rig: index 1 is left, index 0 right.
-- Truth depth/flow is written every `truth_every_n_frames` RGB frames (10 Hz for mini) to keep truth/ small;
-  every frame's pose and time are in truth anyway.
+- Depth/flow truth (`depth_truth`, mini and full) is written at the LiDAR's sample times only, which keeps
+  truth/ small (10 Hz; every frame's pose and time are in truth anyway): for each scan, the left RGB camera's
+  frame whose mid-exposure is nearest the scan's last column (`stages.simulate.schedule.depth_truth_frames`),
+  rendered for every RGB and event camera of the preset in its rectified camera
+  (`pipeline.camera_geometry.rectified_cameras`, mode auto), all under that left frame's index.
 - `camera_pixels=False` (`SimulateParams.camera_pixels`, `octo simulate --no-camera-pixels`) keeps the world and
   the LiDAR but renders no camera: the cameras publish what the `sync` preset publishes (FLIR `meta` with
   camera_time and line_status, event packets with every trigger and TIME_HIGH word but no CD event), there is no
@@ -107,7 +110,7 @@ class Preset:
     rgb_cameras: tuple[CameraSpec, ...]
     event_cameras: tuple[CameraSpec, ...]
     event_render_hz: float
-    truth_every_n_frames: int
+    depth_truth: bool  # depth/flow truth at the LiDAR's sample frames (see the module doc)
     imu_rate_hz: float = 400.0
     gps_rate_hz: float = 5.0
     time_status_period_s: float = 0.02
@@ -119,6 +122,19 @@ class Preset:
     def render_cameras(self) -> bool:
         """Whether camera pixels (video, CD events, depth/flow truth) are rendered."""
         return self.render and self.camera_pixels
+
+    @property
+    def writes_depth_truth(self) -> bool:
+        """Whether this recording gets depth/flow truth (`depth_truth` and rendered camera pixels)."""
+        return self.depth_truth and self.render_cameras
+
+    @property
+    def left_rgb_camera(self) -> CameraSpec:
+        """The RGB camera with role `left` (the reference camera of the depth truth)."""
+        left = [c for c in self.rgb_cameras if c.role == "left"]
+        if len(left) != 1:
+            raise ValueError(f"preset {self.name!r} has {len(left)} RGB cameras with role left; it needs one")
+        return left[0]
 
     def with_duration(self, duration_s: float | None) -> Preset:
         """This preset with another duration (None keeps the preset's)."""
@@ -151,7 +167,7 @@ PRESETS: dict[str, Preset] = {
         rgb_cameras=RIG_RGB_CAMERAS,
         event_cameras=RIG_EVENT_CAMERAS,
         event_render_hz=0.0,
-        truth_every_n_frames=0,
+        depth_truth=False,
         event_packet_period_us=50_000,  # trigger-only streams: fewer, larger packets keep long recordings cheap
     ),
     "mini": Preset(
@@ -163,7 +179,7 @@ PRESETS: dict[str, Preset] = {
         rgb_cameras=(CameraSpec("cam0", "left", 480, 360, 70.0),),
         event_cameras=(CameraSpec("event_camera_0", "left", 320, 240, 70.0),),
         event_render_hz=250.0,
-        truth_every_n_frames=10,
+        depth_truth=True,
     ),
     "full": Preset(
         name="full",
@@ -174,7 +190,7 @@ PRESETS: dict[str, Preset] = {
         rgb_cameras=RIG_RGB_CAMERAS,
         event_cameras=RIG_EVENT_CAMERAS,
         event_render_hz=500.0,
-        truth_every_n_frames=10,
+        depth_truth=True,
     ),
 }
 

@@ -4,6 +4,9 @@ The PPS protocol (`pps`) is the one the simulated firmware ran (`SimContext.prot
 Clock-filter parameters are the paper's table (appendix, "Per-sensor Kalman filter noise parameters"); the
 Ouster has none (its clock is pulse-locked, see `stages.clock_sync.pulses`). The IMU frame is the body frame
 (`body_T_sensor` = identity; the IMU model in `stages.simulate.imu` assumes it).
+
+`simulated_rig` is the same rig.yaml content as the `schemas.rig.Rig` the pipeline loads from it, and
+`truth_cameras` the rectified camera of every camera of that rig (what the depth truth is rendered in).
 """
 
 from __future__ import annotations
@@ -14,7 +17,10 @@ from dataclasses import asdict
 import numpy as np
 import yaml
 
+from pipeline.camera_geometry import RectifiedCamera, rectified_cameras
+from pipeline.config import from_mapping
 from pipeline.shards import ShardWriter
+from schemas.rig import Rig
 from stages.simulate.context import SimContext
 from stages.simulate.rig_geometry import BODY_P_GNSS_ANTENNA_M, BODY_T_LIDAR
 from stages.simulate.scene import CameraGeometry, Scene, rig_cameras
@@ -26,6 +32,7 @@ FILTERS = {
     "event_trigger": {"r_std_s": 1e-5, "q_diag": [1e-10, 1e-13]},
 }
 HOST_FILTER = {"r_std_s": 25e-3, "q_diag": [1e-6, 1e-9]}
+RIG_FILE = "rig/rig.yaml"
 
 
 def _pose(matrix: np.ndarray) -> list[float]:
@@ -72,6 +79,23 @@ def rig_yaml(ctx: SimContext, cameras: dict[str, CameraGeometry]) -> dict:
         }
     return {"name": f"octosense-sim-{preset.name}", "sensors": sensors, "pps": asdict(ctx.protocol),
             "host_clock_filter": HOST_FILTER}
+
+
+def simulated_rig(ctx: SimContext, cameras: dict[str, CameraGeometry]) -> Rig:
+    """The `Rig` that `rig/rig.yaml` of this simulation loads into (built from the same content, not re-read)."""
+    return from_mapping(Rig, rig_yaml(ctx, cameras), RIG_FILE)
+
+
+def truth_cameras(ctx: SimContext, cameras: dict[str, CameraGeometry]) -> dict[str, RectifiedCamera]:
+    """The rectified camera (mode auto) of every RGB (`flir_camera`) and event camera of the preset, by name:
+    Bouguet stereo for a left/right pair of a kind, else the undistorted camera (R = I)."""
+    rig = simulated_rig(ctx, cameras)
+    out: dict[str, RectifiedCamera] = {}
+    for kind, specs in (("flir_camera", ctx.preset.rgb_cameras), ("event_camera", ctx.preset.event_cameras)):
+        if specs:
+            out.update(rectified_cameras(rig, RIG_FILE, kind, [c.name for c in specs], "auto",
+                                         needed_for="simulate renders depth/flow truth in it"))
+    return out
 
 
 def write_rig_bundle(shards: ShardWriter, ctx: SimContext, ouster_metadata_json: str, scene: Scene | None) -> None:

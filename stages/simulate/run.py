@@ -38,6 +38,7 @@ from schemas.units import NS_PER_S
 from stages.simulate import truth as truth_files
 from stages.simulate.clocks import DEFAULT_CLOCKS, ClockParams, DeviceClock
 from stages.simulate.context import SimContext
+from stages.simulate.depth_truth import DepthTruthWriter
 from stages.simulate.faults import FaultPlan, parse_faults
 from stages.simulate.messages import MessageFactory
 from stages.simulate.params import SimulateParams
@@ -159,6 +160,10 @@ def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path,
                            for i, spec in enumerate(preset.event_cameras)]
             ouster = OusterPublisher(ctx, msgs, scene)
             publishers += [ouster, GnssPublisher(ctx, msgs), CanPublisher(ctx, msgs)]
+            depth_truth = (DepthTruthWriter(ctx, camera_scene)
+                           if camera_scene is not None and preset.writes_depth_truth else None)
+            if depth_truth is not None:
+                publishers.append(depth_truth)
             chunk_ns = int(round(preset.chunk_s * NS_PER_S))
             chunks = range(t_start_ns, t_end_ns, chunk_ns)
             for t0 in progress(chunks, total=len(chunks), desc=f"simulate {preset.name}", unit="chunk"):
@@ -169,6 +174,8 @@ def simulate(preset: Preset, seed: int, faults: tuple[str, ...], out_dir: Path,
                 log.info("simulated %.1f / %.1f s", (t1 - t_start_ns) * 1e-9, preset.duration_s)
             for flir in flirs:
                 flir.finish()
+            if depth_truth is not None:
+                depth_truth.finish()
             recorder.flush()
             counts = dict(sorted(recorder.counts.items()))
         if "truncated_final_chunk" in plan:

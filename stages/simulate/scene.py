@@ -1,8 +1,9 @@
 """The rendered side of a simulation: the procedural world and every camera's model and mounting.
 
 Cameras are global-shutter pinhole models with plumb_bob distortion (`rig_geometry.DEFAULT_PLUMB_BOB`) at
-`rig_geometry`'s stereo mountings (role `left` or `right`). Truth depth/flow uses the rectified camera: the same
-intrinsics without distortion and the same rotation (the stereo pairs are parallel, so no rectifying rotation).
+`rig_geometry`'s stereo mountings (role `left` or `right`). Truth depth/flow is rendered in a camera's rectified
+camera (`pipeline.camera_geometry.RectifiedCamera`: K_rect, no distortion, the rectifying rotation), at the
+pose `world_T_body(t) @ body_T_rect`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.camera_geometry import RectifiedCamera
 from stages.simulate import rig_geometry as geo
 from stages.simulate.camera import RectifiedTruth, render_camera, render_rectified_truth
 from stages.simulate.context import SimContext
@@ -79,8 +81,12 @@ class Scene:
 
         return render
 
-    def rectified_truth(self, name: str, t_ns: int, t_next_ns: int) -> RectifiedTruth:
-        """Depth, forward flow to `t_next_ns` and dynamic mask in the rectified camera `name`."""
-        cam = self.cameras[name]
-        return render_rectified_truth(self.world, cam.K, cam.width, cam.height, self.world_T_cam(name, t_ns),
-                                      t_ns, self.world_T_cam(name, t_next_ns), t_next_ns)
+    def world_T_rect(self, cam: RectifiedCamera, t_ns: int) -> np.ndarray:
+        """(4,4) pose of rectified camera `cam` at main time `t_ns`."""
+        return self.trajectory.world_T_body(np.array([t_ns]))[0] @ cam.body_T_rect
+
+    def rectified_truth(self, cam: RectifiedCamera, t_ns: int, t_next_ns: int) -> RectifiedTruth:
+        """Depth, forward flow to `t_next_ns` (into the same rectified camera then) and dynamic mask at `t_ns` in
+        rectified camera `cam`."""
+        return render_rectified_truth(self.world, cam.K, cam.width, cam.height, self.world_T_rect(cam, t_ns),
+                                      t_ns, self.world_T_rect(cam, t_next_ns), t_next_ns)

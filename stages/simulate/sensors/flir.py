@@ -6,7 +6,9 @@ camera's chunk timestamp `camera_time` is the **end of exposure** in the camera 
 `line_status` is sampled at the end of exposure (ExposureEndLineStatusAll): bit 0 = Line0 (RGB_L trigger),
 bit 2 = Line2 (RGB_1HZ, the coded PPS). Exposure follows a slow auto-exposure curve within 2-6 ms. Images are
 rendered at mid-exposure. Header stamps are the host time at the end of exposure plus 1 ms (driver); record
-times add the host latency (and, for video, the encoder's 2 ms).
+times add the host latency (and, for video, the encoder's 2 ms). The frame times are the run's
+`SimContext.camera_frames`, decided once for the whole recording (the depth-truth writer,
+`stages.simulate.depth_truth`, reads the same).
 """
 
 from __future__ import annotations
@@ -61,23 +63,19 @@ class FlirPublisher:
         if self.render is not None:
             ctx.recorder.bag.add_topic(self.video_topic, "ffmpeg_image_transport_msgs/msg/FFMPEGPacket")
             self.encoder = HevcEncoder(spec.width, spec.height, gop=15)
-        self.phase = float(ctx.rng(f"{spec.name}/exposure").uniform(0, 2 * np.pi))
+        self.frames = ctx.camera_frames(spec.name)
         self.frame = 0
         self.truth = ctx.truth.table(f"truth/{spec.name}/frames", FRAME_TRUTH)
         self._pending: dict[int, tuple[object, int]] = {}
 
-    def exposure_us(self, t_ns: np.ndarray) -> np.ndarray:
-        """Auto-exposure curve: (N,) int64 µs within 2000..6000."""
-        t_s = (t_ns - self.ctx.t_start_ns) * 1e-9
-        return np.rint(4000 + 2000 * np.sin(2 * np.pi * t_s / 9.0 + self.phase)).astype(np.int64)
-
     def publish(self, t0_ns: int, t1_ns: int) -> None:
         """Frames triggered in [t0_ns, t1_ns)."""
-        trig = self.ctx.edges["RGB_L"].rise_ns
-        t_trig = trig[(trig >= t0_ns) & (trig < t1_ns)]
+        trig = self.frames.trigger_ns
+        sel = slice(int(np.searchsorted(trig, t0_ns)), int(np.searchsorted(trig, t1_ns)))
+        t_trig = trig[sel]
         if t_trig.size == 0:
             return
-        exp_us = self.exposure_us(t_trig)
+        exp_us = self.frames.exposure_us[sel]
         t_end = t_trig + exp_us * 1000
         status = (np.where(line_high(self.ctx.edges["RGB_L"], t_end), LINE0_BIT, 0)
                   | np.where(line_high(self.ctx.edges["RGB_1HZ"], t_end), LINE2_BIT, 0)).astype(np.uint8)
@@ -86,7 +84,7 @@ class FlirPublisher:
         record = self.ctx.record_ns(t_end, self.spec.name)
         gain = 3.0 + 2.0 * np.sin((t_trig - self.ctx.t_start_ns) * 1e-9 / 5.0)
         frames = np.arange(self.frame, self.frame + t_trig.size)
-        t_mid = t_trig + exp_us * 500
+        t_mid = self.frames.t_mid_ns[sel]
         for i in range(t_trig.size):
             header = self.msgs.header(int(stamp_ns[i]), f"{self.spec.name}_optical")
             meta = self.msgs.image_meta(header, int(camera_time[i]), int(exp_us[i]), float(gain[i]), 60,
@@ -95,28 +93,10 @@ class FlirPublisher:
             if self.encoder is not None and self.render is not None:
                 self._pending[int(frames[i])] = (header, int(record[i]) + ENCODE_LATENCY_NS)
                 self._emit(self.encoder.encode(self.render(int(t_mid[i]))))
-        self._write_depth_flow(frames, t_mid)
         self.frame += t_trig.size
         self.truth.append({"frame": frames, "t_trigger_ns": t_trig, "t_mid_ns": t_mid,
                            "camera_time_ns": camera_time, "exposure_us": exp_us, "line_status": status,
                            "header_stamp_ns": stamp_ns})
-
-    def _write_depth_flow(self, frames: np.ndarray, t_mid: np.ndarray) -> None:
-        """Truth depth/flow of every `truth_every_n_frames`-th frame, flow towards the next frame's mid-exposure."""
-        n = self.ctx.preset.truth_every_n_frames
-        if self.scene is None or n <= 0:
-            return
-        for frame, t in zip(frames, t_mid, strict=True):
-            if frame % n:
-                continue
-            t_next_trig = np.array([t + 10_000_000 - self.exposure_us(np.array([t]))[0] * 500])
-            t_next = int(t_next_trig[0] + self.exposure_us(t_next_trig)[0] * 500)
-            truth = self.scene.rectified_truth(self.spec.name, int(t), t_next)
-            self.ctx.truth.write_npz(f"truth/{self.spec.name}/depth_flow", f"frame_{int(frame):06d}", compressed=True,
-                                     depth_m=truth.depth_m, flow_px=truth.flow_px,
-                                     dynamic_mask=truth.dynamic_mask,
-                                     world_T_cam=self.scene.world_T_cam(self.spec.name, int(t)),
-                                     t_ns=np.int64(t), t_next_ns=np.int64(t_next))
 
     def _emit(self, packets: list[HevcPacket]) -> None:
         """Record encoded packets with the header and record time of the frame each belongs to (by pts)."""

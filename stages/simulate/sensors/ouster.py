@@ -2,7 +2,8 @@
 
 Timestamps follow the SYNC_PULSE_IN model of `clocks.PulseLockedClock`: the oscillator runs free until the first
 LIDAR-line pulse (detected with the lidar clock's jitter), then snaps to whole seconds at every pulse. Scans
-start every 100 ms of main time (random phase); each column is rendered at its own firing time, its ranges with
+start every 100 ms of main time (random phase; the run's `SimContext.lidar_schedule`, which the depth-truth
+writer reads too); each column is rendered at its own firing time, its ranges with
 the preset's measurement noise (`presets.LidarNoise`; truth keeps the exact range). A packet (16
 columns) is recorded at the host time of its last column plus host latency. The HTTP time-status poller loops
 with a `preset.time_status_period_s` sleep plus 0-5 ms of request time; its `stamp` is the host time when the
@@ -20,7 +21,7 @@ from schemas.units import NS_PER_S
 from stages.simulate.clocks import DeviceClock, PulseLockedClock
 from stages.simulate.context import SimContext
 from stages.simulate.faults import LIDAR_LOSS_PACKETS
-from stages.simulate.lidar import LidarRays, column_times_ns, ouster_metadata_json, render_scan, scan_packets
+from stages.simulate.lidar import LidarRays, ouster_metadata_json, render_scan, scan_packets
 from stages.simulate.messages import MessageFactory
 from stages.simulate.rig_geometry import BODY_T_LIDAR
 from stages.simulate.scene import Scene
@@ -73,8 +74,9 @@ class OusterPublisher:
         self.clock: PulseLockedClock | UnlockedClock = (
             PulseLockedClock(ctx.clocks["lidar"], detected[real], pulses.second[real]) if real.any()
             else UnlockedClock(ctx.clocks["lidar"]))
-        self.period_ns = NS_PER_S // spec.rate_hz
-        self.next_frame_ns = ctx.t_start_ns + int(ctx.rng("lidar/phase").integers(0, self.period_ns))
+        self.schedule = ctx.lidar_schedule
+        self.period_ns = self.schedule.period_ns
+        self.next_scan = 0
         self.frame_id = int(ctx.rng("lidar/frame_id").integers(0, 60000))
         self.next_poll_ns = ctx.t_start_ns
         self.diagnostics = 0
@@ -101,9 +103,10 @@ class OusterPublisher:
         self._polls(t1_ns)
         if self.scene is None:
             return
-        while self.next_frame_ns < t1_ns:
-            self._scan(self.next_frame_ns)
-            self.next_frame_ns += self.period_ns
+        starts = self.schedule.start_ns
+        while self.next_scan < starts.size and starts[self.next_scan] < t1_ns:
+            self._scan(self.next_scan)
+            self.next_scan += 1
 
     def _polls(self, t1_ns: int) -> None:
         rng = self.ctx.rng("lidar/poll")
@@ -122,9 +125,9 @@ class OusterPublisher:
             self.ctx.recorder.add(STATUS_TOPIC, int(arrive[i]) + 100_000, msg)
         self.status_truth.append({"t_ns": t_ns, "timestamp_time_ns": dev, "locked": locked})
 
-    def _scan(self, frame_start_ns: int) -> None:
+    def _scan(self, scan: int) -> None:
         assert self.scene is not None
-        col_t = column_times_ns(frame_start_ns, self.info)
+        col_t = self.schedule.column_times_ns(scan)
         col_dev = self.clock.to_device(col_t)
         frame, truth = render_scan(self.scene.world, self.info, BODY_T_LIDAR, self.ctx.trajectory, col_t, col_dev,
                                    self.frame_id, self.ctx.rng("lidar/noise"), rays=self.rays,

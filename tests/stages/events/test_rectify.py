@@ -7,16 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from pipeline.camera_geometry import distort_normalized, intrinsics, stereo_rectify, undistort_normalized
 from pipeline.errors import ConfigError
 from schemas.rig import CameraModel, ClockFilterParams, PpsProtocol, Rig, SensorSpec, SyncSpec
-from stages.events.rectify import (
-    build_pixel_maps,
-    distort_normalized,
-    intrinsics,
-    pixel_map,
-    stereo_rectify,
-    undistort_normalized,
-)
+from stages.events.rectify import build_pixel_maps, pixel_map
 
 LENS = (-0.28, 0.07, 0.0008, -0.0005, 0.0)  # a wide VGA event-camera lens (stronger than the mini rig's)
 CAM = CameraModel(640, 480, 320.0, 321.0, 319.5, 239.5, LENS)
@@ -102,5 +96,5 @@ def test_missing_calibration_and_impossible_stereo_are_config_errors() -> None:
     with pytest.raises(ConfigError, match=r"rig\.yaml: sensors\.event_camera_0 has no camera calibration"):
         build_pixel_maps(rig, "rig.yaml", ["event_camera_0"], "auto")
     rig = _rig({"event_camera_0": _sensor("left", 0.0, CAM)})
-    with pytest.raises(ConfigError, match="rectify: stereo needs two event cameras"):
+    with pytest.raises(ConfigError, match="rectify: stereo needs two event_camera sensors"):
         build_pixel_maps(rig, "rig.yaml", ["event_camera_0"], "stereo")

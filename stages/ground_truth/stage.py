@@ -1,0 +1,349 @@
+"""`octo ground-truth` (`run`): deskewed scans + trajectory -> depth and ego-motion flow for the left RGB camera
+and every event camera, at each sample frame's own mid-exposure time, with (given truth) their accuracy.
+
+Inputs (`stages.ground_truth.STAGE`): `odometry` (deskewed scans, the trajectory: `stages.odometry.api`),
+`synced` (frame mid-exposure times, LiDAR column times: `stages.clock_sync.api`), `decoded` (the Ouster
+metadata: beam directions), `rig` (cameras, body_T_sensor), optionally `truth` (the simulator's: then the
+labels are scored, `scoring`).
+
+Per sample (`samples`, in time order): the scans of the window (`window_scans` each side, within `max_travel_m`
+of the body at the sample time) in the world frame, their dynamic points removed (`free_space`, labelled once
+per scan in a rolling `scan_window`), optionally the voxel-consistency filter; per camera (`label`): the points
+moved into the rectified camera at the sample time, z-buffer, see-through test, surface average, edge ring
+dropped, dynamic mask (the projected dynamic points of the nearest scans, dilated) and extra masks (`masks`)
+cleared; the flow to the frame `flow_gap_frames` on (`flow`) from the stored (rounded) depth; written in chunks
+(`writer`). `method: reference` writes the reference's labels instead (`reference`).
+
+Bad input policy: no LiDAR or no left RGB camera in the rig, no synced frame table, or fewer than 2 poses is an
+`OctoError` naming the fix; samples outside the trajectory span are skipped and counted (manifest
+`streams.samples.counts`); a camera without calibration is a `ConfigError` naming rig.yaml.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.camera_geometry import RectifiedCamera, rectified_cameras
+from pipeline.config import to_jsonable
+from pipeline.errors import ConfigError, OctoError
+from pipeline.progress import progress
+from pipeline.rig_bundle import load_rig
+from pipeline.shards import ShardWriter
+from pipeline.stage_contract import StageInputs
+from stages.clock_sync import api as synced_api
+from stages.decode import api as decoded_api
+from stages.ground_truth.encoding import decode_depth_m, encode_depth_cm, encode_flow
+from stages.ground_truth.flow import ego_flow
+from stages.ground_truth.free_space import BeamGrid
+from stages.ground_truth.label import ProjectionRule, dynamic_mask, label_depth
+from stages.ground_truth.layout import QA_STREAM, REPORT_FILE, STAGE_NAME
+from stages.ground_truth.masks import MaskSource, mask_source
+from stages.ground_truth.params import GroundTruthParams, check_params
+from stages.ground_truth.reference import reference_depth, voxel_consistent
+from stages.ground_truth.samples import Samples, choose_samples, nearest_index, window_positions
+from stages.ground_truth.scan_window import DynamicRule, ScanWindow, WorldScan, world_scan
+from stages.ground_truth.writer import CameraShards
+from stages.odometry import api as odometry_api
+
+SAMPLES_STREAM = "samples"
+
+
+def _matrix(values: Any) -> np.ndarray:
+    return np.asarray(values, np.float64).reshape(4, 4)
+
+
+def _pick(rig: Any, kind: str, name: str, key: str, role: str | None = None) -> str:
+    if name:
+        if name not in rig.sensors or rig.sensors[name].kind != kind:
+            raise ConfigError(f"params.yaml: ground_truth.{key}={name!r} is not a {kind} of the rig "
+                              f"({sorted(n for n, s in rig.sensors.items() if s.kind == kind)})")
+        return name
+    found = sorted(n for n, s in rig.sensors.items() if s.kind == kind)
+    with_role = [n for n in found if role is not None and rig.sensors[n].role == role]
+    if with_role:
+        return with_role[0]
+    if len(found) != 1:
+        raise OctoError(f"the rig has {len(found)} {kind} sensors {found} and none with role {role!r}; "
+                        f"set ground_truth.{key}")
+    return found[0]
+
+
+@dataclass(frozen=True)
+class GroundTruthJob:
+    """Everything opened from the inputs."""
+
+    synced: Path
+    odometry: Path
+    lidar: str
+    rgb: RectifiedCamera
+    cameras: tuple[RectifiedCamera, ...]
+    body_T_lidar: np.ndarray
+    grid: BeamGrid
+    traj: odometry_api.Trajectory
+    scan_ids: np.ndarray
+    scan_t_ns: np.ndarray
+    frame: np.ndarray
+    frame_t_ns: np.ndarray
+    body_positions_m: np.ndarray
+
+
+def open_job(p: GroundTruthParams, inputs: StageInputs) -> GroundTruthJob:
+    """Open and check the inputs (OctoError / ConfigError naming the problem and the fix)."""
+    missing = [k for k in ("odometry", "synced", "decoded", "rig") if inputs.get(k) is None]
+    if missing:
+        raise ConfigError(f"octo ground-truth: missing inputs {missing} (--odometry, --synced, --decoded, --rig)")
+    rig_dir = Path(inputs["rig"])  # type: ignore[arg-type]
+    rig = load_rig(rig_dir).rig
+    rig_file = str(rig_dir / "rig.yaml")
+    lidar = _pick(rig, "ouster_lidar", p.lidar, "lidar")
+    rgb_name = _pick(rig, "flir_camera", p.rgb_camera, "rgb_camera", "left")
+    need = "the ground-truth stage projects depth into it"
+    rgb = rectified_cameras(rig, rig_file, "flir_camera", [rgb_name], p.rectify, need)[rgb_name]
+    cams = [rgb]
+    if p.event_cameras:
+        events = sorted(n for n, s in rig.sensors.items() if s.kind == "event_camera")
+        if events:
+            cams += list(rectified_cameras(rig, rig_file, "event_camera", events, p.rectify, need).values())
+    odometry = Path(inputs["odometry"])  # type: ignore[arg-type]
+    synced = Path(inputs["synced"])  # type: ignore[arg-type]
+    index = odometry_api.scan_index(odometry)
+    scan_ids = index.column("scan").to_numpy().astype(np.int64)
+    scan_t = index.column("t_ns").to_numpy().astype(np.int64)
+    if scan_ids.size < 2:
+        raise OctoError(f"{odometry}: {scan_ids.size} deskewed scans; ground truth needs at least 2 (rerun "
+                        "odometry with write_scans: true)")
+    table = f"{rgb_name}/frames"
+    if table not in synced_api.synced_tables(synced):
+        raise OctoError(f"{synced}: no synced frame table {table}; the left RGB camera's frame times come from "
+                        "clock_sync (check its clock_report.json for the camera)")
+    frames = synced_api.read_synced_table(synced, table, ["frame", "t_ns"])
+    geometry = odometry_api.ScanGeometry.from_sensor_info(
+        decoded_api.lidar_sensor_info(Path(inputs["decoded"]), lidar))  # type: ignore[arg-type]
+    traj = odometry_api.trajectory(odometry)
+    return GroundTruthJob(synced, odometry, lidar, rgb, tuple(cams), _matrix(rig.sensors[lidar].body_T_sensor),
+                          BeamGrid.from_directions(geometry.direction, geometry.pixel_shift_by_row),
+                          traj, scan_ids, scan_t, frames.column("frame").to_numpy().astype(np.int64),
+                          frames.column("t_ns").to_numpy().astype(np.int64), traj.poses_at(scan_t)[:, :3, 3])
+
+
+def projection_rule(p: GroundTruthParams) -> ProjectionRule:
+    """The projection settings of the params."""
+    return ProjectionRule(p.min_depth_m, p.max_depth_m, p.visibility_radius_deg, p.visibility_radius_m,
+                          p.visibility_rel, p.surface_band_rel, p.fill_holes, p.edge_rel, p.mask_dilate_deg)
+
+
+def scan_window(p: GroundTruthParams, job: GroundTruthJob) -> ScanWindow:
+    """The rolling window of world-frame scans, dynamic points labelled by free-space carving."""
+
+    def make(pos: int, deskewed: odometry_api.DeskewedScan) -> WorldScan:
+        col = synced_api.lidar_column_times(job.synced, job.lidar, deskewed.scan)
+        return world_scan(pos, deskewed, col.t_ns, col.mapped, job.traj, job.body_T_lidar,
+                          deskewed.pixel_shift_by_row)
+
+    rule = DynamicRule(p.dynamic_window_scans, p.dynamic_min_votes, p.dynamic_margin_m, p.dynamic_margin_rel)
+    return ScanWindow(odometry_api.iter_deskewed_scans(job.odometry), make, int(job.scan_ids.size), job.grid, rule)
+
+
+def accumulated_points(p: GroundTruthParams, scans: list[WorldScan]) -> np.ndarray:
+    """(N,3) float32 static world points of the window scans (voxel-consistency filtered with `voxel_filter`)."""
+    pts = [s.static_points for s in scans if s.static_points is not None]
+    points = np.concatenate(pts) if pts else np.zeros((0, 3), np.float32)
+    if p.voxel_filter:
+        tags = np.concatenate([np.full(x.shape[0], i, np.int64) for i, x in enumerate(pts)])
+        points = points[voxel_consistent(points.astype(np.float64), tags, p.voxel_m, p.voxel_min_scans)]
+    return points
+
+
+@dataclass
+class SampleLabels:
+    """One camera's labels of one sample (depth rounded to cm, as stored)."""
+
+    camera: RectifiedCamera
+    depth_m: np.ndarray
+    depth_cm: np.ndarray
+    flow_px: np.ndarray
+    dynamic_mask: np.ndarray
+    world_T_rect: np.ndarray
+
+
+def label_sample(p: GroundTruthParams, job: GroundTruthJob, window: ScanWindow, samples: Samples, s: int,
+                 masks: MaskSource, rule: ProjectionRule) -> tuple[list[SampleLabels], int]:
+    """Our labels of sample `s` for every camera, and the number of scans accumulated."""
+    j0, t, t2 = int(samples.lidar_pos[s]), int(samples.t_ns[s]), int(samples.flow_t_ns[s])
+    body_t, body_t2 = job.traj.poses_at(np.array([t, t2]))
+    pos = window_positions(j0, p.window_scans, job.scan_ids.size, job.body_positions_m, body_t[:3, 3],
+                           p.max_travel_m)
+    static = accumulated_points(p, [window.get(int(k)) for k in pos])
+    near = range(max(0, j0 - p.mask_window_scans), min(job.scan_ids.size, j0 + p.mask_window_scans + 1))
+    dyn_parts = [window.get(k).dynamic_points for k in near]
+    dyn = np.concatenate([d for d in dyn_parts if d is not None])
+    out = []
+    for cam in job.cameras:
+        world_T_rect = body_t @ cam.body_T_rect
+        rect_T_world = np.linalg.inv(world_T_rect)
+        mask = dynamic_mask(dyn, cam, rect_T_world, rule)
+        extra = masks.mask(cam.name, int(samples.frame[s]), (cam.height, cam.width))
+        if extra is not None:
+            mask = mask | extra
+        depth = label_depth(static, mask, cam, rect_T_world, rule)
+        depth_cm = encode_depth_cm(depth.depth_m)
+        depth_q = decode_depth_m(depth_cm)
+        flow = ego_flow(depth_q, cam.K, np.linalg.inv(body_t2 @ cam.body_T_rect) @ world_T_rect)
+        out.append(SampleLabels(cam, depth_q, depth_cm, flow, mask, world_T_rect))
+    return out, int(pos.size)
+
+
+def reference_sample(p: GroundTruthParams, job: GroundTruthJob, window: ScanWindow, samples: Samples, s: int,
+                     masks: MaskSource) -> tuple[list[SampleLabels], int, int]:
+    """The reference method's labels of sample `s` (its nearest scan r, at r's time; flow to scan r + gap):
+    the labels, the flow target scan position (-1: none) and the number of scans accumulated."""
+    n = job.scan_ids.size
+    r = int(samples.lidar_pos[s])
+    pos = np.arange(max(0, r - p.reference_window), min(n, r + p.reference_window + 1))
+    scans = [window.get(int(k)) for k in pos]
+    poses = job.traj.poses_at(job.scan_t_ns[pos])
+    ref = poses[int(np.flatnonzero(pos == r)[0])]
+    r2 = r + p.reference_flow_gap_scans
+    pose2 = job.traj.poses_at(job.scan_t_ns[[r2]])[0] if r2 < n else None
+    out = []
+    for cam in job.cameras:
+        scan_T = [np.linalg.inv(P @ cam.body_T_rect) for P in poses]
+        world_T_rect = ref @ cam.body_T_rect
+        extra = masks.mask(cam.name, int(samples.frame[s]), (cam.height, cam.width))
+        depth = reference_depth([sc.points_world_m for sc in scans], scan_T, np.linalg.inv(world_T_rect), cam,
+                                p.voxel_m, p.voxel_min_scans, extra)
+        if pose2 is None:
+            flow = np.full(depth.shape + (2,), np.nan, np.float32)
+        else:
+            flow = ego_flow(depth, cam.K, np.linalg.inv(pose2 @ cam.body_T_rect) @ world_T_rect)
+        dyn = extra if extra is not None else np.zeros(depth.shape, bool)
+        cm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 100.0), 0, 65535), 0).astype(np.uint16)
+        out.append(SampleLabels(cam, depth, cm, flow, dyn, world_T_rect))
+    return out, (r2 if r2 < n else -1), int(pos.size)
+
+
+def _flow_target(job: GroundTruthJob, frame: int, gap: int) -> tuple[int, int] | None:
+    """(frame + gap, its synced time) when that frame exists and lies inside the trajectory span."""
+    hit = np.flatnonzero(job.frame == frame + gap)
+    if hit.size == 0:
+        return None
+    t = int(job.frame_t_ns[hit[0]])
+    lo, hi = job.traj.span_ns
+    return (frame + gap, t) if lo <= t <= hi else None
+
+
+def score_sample(scorer: Any, job: GroundTruthJob, p: GroundTruthParams, samples: Samples, s: int,
+                 ours: list[SampleLabels] | None, ref: list[SampleLabels] | None, ref_target: int) -> None:
+    """Add sample `s`'s labels (ours at its gap and at one frame; the reference at its scan gap) to the scorer."""
+    frame = int(samples.frame[s])
+    for lab in ours or []:
+        flows = {f"flow_gap{p.flow_gap_frames}": (lab.flow_px, int(samples.flow_frame[s]))}
+        one = _flow_target(job, frame, 1)
+        if one is not None and p.flow_gap_frames != 1:
+            T = (np.linalg.inv(job.traj.poses_at(np.array([one[1]]))[0] @ lab.camera.body_T_rect)
+                 @ lab.world_T_rect)
+            flows["flow_gap1"] = (ego_flow(lab.depth_m, lab.camera.K, T), one[0])
+        scorer.add("ours", lab.camera, frame, lab.depth_m, flows)
+    if ref is not None and ref_target >= 0:
+        target = int(job.frame[nearest_index(job.frame_t_ns, job.scan_t_ns[[ref_target]])[0]])
+        for lab in ref:
+            scorer.add("reference", lab.camera, frame, lab.depth_m,
+                       {f"flow_gap{p.reference_flow_gap_scans}scans": (lab.flow_px, target)})
+
+
+def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
+    """Run the stage (see the module docstring). Returns 0."""
+    p = params
+    check_params(p)
+    if p.method == "reference" and p.sample != "lidar":
+        raise ConfigError("params.yaml: ground_truth.method=reference pairs each LiDAR scan with its nearest frame; "
+                          "set sample: lidar")
+    job = open_job(p, inputs)
+    order = np.argsort(job.frame_t_ns, kind="stable")
+    samples, counts = choose_samples(p.sample, job.frame[order], job.frame_t_ns[order], job.scan_t_ns,
+                                     job.traj.span_ns, int(p.max_pair_gap_ms * 1e6), p.flow_gap_frames)
+    if len(samples) == 0:
+        raise OctoError(f"{inputs['synced']}: no frame of {job.rgb.name} can be labelled ({counts}); the frames "
+                        "must lie inside the odometry trajectory's span with a frame flow_gap_frames later")
+    shard_inputs = {k: Path(v) for k, v in inputs.items() if v is not None}
+    scorer = None
+    if inputs.get("truth") is not None:
+        from stages.ground_truth.scoring import Scorer
+
+        scorer = Scorer.open(Path(inputs["truth"]), Path(inputs["decoded"]), job.lidar,  # type: ignore[arg-type]
+                             job.rgb.name, samples.frame, p.max_eval_frames)
+    masks = mask_source(p.mask_dir)
+    rule = projection_rule(p)
+    seconds = {"ours": 0.0, "reference": 0.0, "scoring": 0.0}
+    with ShardWriter(out, STAGE_NAME, to_jsonable(p), shard_inputs) as writer:
+        shards = {cam.name: CameraShards(writer, cam, p.frames_per_chunk, p.flow_gap_frames) for cam in job.cameras}
+        window = scan_window(p, job)
+        for s in progress(range(len(samples)), desc="ground truth", unit="frame"):
+            frame = int(samples.frame[s])
+            scored = scorer is not None and scorer.wants(frame)
+            ours = ref = None
+            t0 = time.perf_counter()
+            if p.method == "ours" or scored:
+                ours, n_scans = label_sample(p, job, window, samples, s, masks, rule)
+            t1 = time.perf_counter()
+            ref_target = -1
+            if p.method == "reference" or (scored and p.compare_reference):
+                ref, ref_target, n_ref = reference_sample(p, job, window, samples, s, masks)
+            t2 = time.perf_counter()
+            seconds["ours"] += t1 - t0
+            seconds["reference"] += t2 - t1
+            stored = ours if p.method == "ours" else ref
+            assert stored is not None
+            j0 = int(samples.lidar_pos[s])
+            for lab in stored:
+                if p.method == "ours":
+                    shards[lab.camera.name].add(lab.depth_cm, encode_flow(lab.flow_px), lab.dynamic_mask, frame,
+                                                int(samples.t_ns[s]), int(samples.flow_frame[s]),
+                                                int(samples.flow_t_ns[s]), n_scans, int(job.scan_ids[j0]))
+                else:
+                    t_flow = int(job.scan_t_ns[ref_target]) if ref_target >= 0 else -1
+                    shards[lab.camera.name].add(lab.depth_cm, encode_flow(lab.flow_px), lab.dynamic_mask, frame,
+                                                int(job.scan_t_ns[j0]), -1, t_flow, n_ref, int(job.scan_ids[j0]))
+            if scorer is not None:
+                t3 = time.perf_counter()
+                for k in list(window.held):
+                    if window.held[k].dynamic is not None:
+                        scorer.add_scan(window.held[k])
+                if scored:
+                    score_sample(scorer, job, p, samples, s, ours, ref, ref_target)
+                seconds["scoring"] += time.perf_counter() - t3
+            window.release_before(j0 - max(p.window_scans, p.reference_window, p.mask_window_scans))
+        for cam in job.cameras:
+            shards[cam.name].flush()
+            writer.set_info(f"{cam.name}/frames", camera=cam.info(), method=p.method, frames=shards[cam.name].written,
+                            flow_gap_frames=p.flow_gap_frames if p.method == "ours" else None)
+        for key, n in counts.items():
+            writer.count(SAMPLES_STREAM, key, n)
+        writer.set_info(SAMPLES_STREAM, rule=p.sample, samples=len(samples), seconds=seconds,
+                        frames_per_s=len(samples) / max(seconds["ours"] + seconds["reference"], 1e-9))
+        if scorer is not None:
+            write_report(writer, scorer, p, job, out, seconds, len(samples))
+    return 0
+
+
+def write_report(writer: ShardWriter, scorer: Any, p: GroundTruthParams, job: GroundTruthJob, out: Path,
+                 seconds: dict[str, float], n_samples: int) -> None:
+    """`ground_truth_report.json`, the manifest's qa (flat accuracy) and the QA figures."""
+    from stages.ground_truth.evaluate import flatten
+
+    report = {"metrics": scorer.report(), "samples": n_samples, "scored_frames": len(scorer.frames),
+              "seconds": seconds, "method": p.method,
+              "cameras": {cam.name: cam.info() for cam in job.cameras}}
+    (writer.path / REPORT_FILE).write_text(json.dumps(to_jsonable(report), indent=2, sort_keys=True))
+    writer.qa["report"] = REPORT_FILE
+    writer.qa["accuracy"] = flatten(report["metrics"])
+    if p.figure:
+        from stages.ground_truth.qa_figure import write_figures
+
+        writer.qa["figures"] = write_figures(writer, QA_STREAM, out)
