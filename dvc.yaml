@@ -66,6 +66,27 @@ stages:
       outs:
         - data/${item}/odometry
 
+  ground_truth:
+    foreach: ${sequences}
+    do:
+      cmd: octo ground-truth data/${item} --params params.yaml
+      deps:
+        - data/${item}/odometry
+        - data/${item}/synced
+        - data/${item}/decoded
+        - data/${item}/raw
+        - stages/ground_truth
+        - stages/odometry
+        - stages/clock_sync
+        - stages/decode
+        - stages/simulate
+        - schemas
+        - pipeline
+      params:
+        - ground_truth
+      outs:
+        - data/${item}/ground_truth
+
   events:
     foreach: ${sequences}
     do:
@@ -91,6 +112,7 @@ stages:
         - data/${item}/decoded
         - data/${item}/synced
         - data/${item}/odometry
+        - data/${item}/ground_truth
         - data/${item}/events
         - stages/report
         - schemas

@@ -42,6 +42,19 @@ odometry:
   imu_rotation: true
   smooth: true
 
+# Ground truth (stages/ground_truth/params.py: GroundTruthParams): per LiDAR scan the nearest left RGB frame,
+# labelled at its mid-exposure time in the rectified RGB and event cameras: +-30 scans within 25 m of travel,
+# moving points removed by free-space carving, see-through test, depth uint16 cm, flow int16 x 8 over 20 frames
+# (0.2 s); the reference method is scored beside ours on simulated sequences.
+ground_truth:
+  sample: lidar
+  window_scans: 30
+  max_travel_m: 25.0
+  dynamic_window_scans: 10
+  flow_gap_frames: 20
+  method: ours
+  compare_reference: true
+
 # Event filter bank (stages/events/params.py: EventsParams; the paper's appendix values): denoise, leaky
 # integrators, gamma, normalisation, read out at the left RGB frame paired with each LiDAR scan.
 events:

@@ -1,9 +1,10 @@
 """Depth and dynamic mask of one sample frame in one rectified camera, from the accumulated world points.
 
-`label_depth`: static points of the window scans -> `zbuffer.project` -> nearest depth -> see-through test ->
-surface average -> optional one-pixel hole filling; then the dynamic mask (the projection of the dynamic points of
-the scans nearest the sample, dilated by an angle: the LiDAR's scan lines are a few pixels apart and the object
-moved between the scans and the frame) and any extra mask clear their pixels. Removing moving points from the
+`label_depth`: the static points of the window scans, projected (`zbuffer.project`) -> nearest depth ->
+see-through test and edge ring -> surface average -> optional one-pixel hole filling; then the dynamic mask
+(`dilated_mask` of the projected dynamic points of the scans nearest the sample, dilated by an angle: the LiDAR's
+scan lines are a few pixels apart and the object moved between the scans and the frame) and any extra mask clear
+their pixels. Removing moving points from the
 LiDAR alone is not enough: the background would show through where the object is, so the image needs the mask.
 """
 
@@ -42,28 +43,23 @@ class FrameDepth:
     hidden_px: int
 
 
-def dynamic_mask(dynamic_points: np.ndarray, cam: RectifiedCamera, rect_T_world: np.ndarray,
-                 rule: ProjectionRule) -> np.ndarray:
-    """(H,W) bool: pixels of the dynamic points, dilated by mask_dilate_deg (in the rectified focal length)."""
+def dilated_mask(pixels: np.ndarray, cam: RectifiedCamera, dilate_deg: float) -> np.ndarray:
+    """(H,W) bool: the linear pixel indices `pixels` (>= 0), dilated by dilate_deg through the focal length."""
     h, w = cam.height, cam.width
     mask = np.zeros(h * w, bool)
-    if dynamic_points.size:
-        pix, _ = zbuffer.project(np.ascontiguousarray(dynamic_points, np.float32), rect_T_world, cam.K, w, h,
-                                 rule.min_depth_m, rule.max_depth_m)
-        mask[pix[pix >= 0]] = True
-    radius_px = np.deg2rad(rule.mask_dilate_deg) * cam.K[0, 0]
+    mask[pixels] = True
     mask2 = mask.reshape(h, w)
+    radius_px = np.deg2rad(dilate_deg) * cam.K[0, 0]
     if radius_px <= 0 or not mask2.any():
         return mask2
     return np.asarray(ndimage.distance_transform_edt(~mask2) <= radius_px)
 
 
-def label_depth(static_points: np.ndarray, dyn_mask: np.ndarray, cam: RectifiedCamera, rect_T_world: np.ndarray,
+def label_depth(pix: np.ndarray, z: np.ndarray, dyn_mask: np.ndarray, cam: RectifiedCamera,
                 rule: ProjectionRule) -> FrameDepth:
-    """Depth of the sample (module docstring); `dyn_mask` (H,W) bool clears depth (dynamic objects)."""
+    """Depth of the sample (module docstring) from the projected static points (pix (N,) int64, -1 = not used;
+    z (N,) float32, `zbuffer.project`); `dyn_mask` (H,W) bool clears depth (dynamic objects, extra masks)."""
     h, w = cam.height, cam.width
-    pix, z = zbuffer.project(np.ascontiguousarray(static_points, np.float32), rect_T_world, cam.K, w, h,
-                             rule.min_depth_m, rule.max_depth_m)
     zmin = zbuffer.nearest_depth(pix, z, w, h)
     f_px = float(cam.K[0, 0])
     max_radius = max(1, int(round(np.deg2rad(rule.visibility_radius_deg) * f_px)))

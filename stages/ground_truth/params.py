@@ -30,7 +30,8 @@ class GroundTruthParams:
         (z in the rectified camera); voxel_filter with voxel_m / voxel_min_scans (the reference's
         map-consistency filter: keep points whose voxel holds points of at least that many distinct scans).
     Dynamic points (`dynamic`): free-space carving in each neighbour scan's range image: a point is dynamic when
-        at least dynamic_min_votes scans within dynamic_window_scans saw through it by more than
+        at least dynamic_min_votes of the scans within dynamic_window_scans (every dynamic_voter_stride-th) saw
+        through it by more than
         dynamic_margin_m + dynamic_margin_rel * range; the image mask is the projection of the dynamic points of
         the scans within mask_window_scans of the sample, dilated by mask_dilate_deg; mask_dir (optional) holds
         extra per-frame masks (`masks.NpzMaskSource`).
@@ -62,6 +63,7 @@ class GroundTruthParams:
     voxel_m: float = 0.3
     voxel_min_scans: int = 4
     dynamic_window_scans: int = 10
+    dynamic_voter_stride: int = 1
     dynamic_min_votes: int = 2
     dynamic_margin_m: float = 0.3
     dynamic_margin_rel: float = 0.02
@@ -93,7 +95,7 @@ def check_params(p: GroundTruthParams) -> None:
         if getattr(p, key) < 0:
             raise ConfigError(f"{where}: {key} must be >= 0, got {getattr(p, key)}")
     for key in ("flow_gap_frames", "reference_flow_gap_scans", "frames_per_chunk", "voxel_min_scans",
-                "dynamic_min_votes"):
+                "dynamic_min_votes", "dynamic_voter_stride"):
         if getattr(p, key) < 1:
             raise ConfigError(f"{where}: {key} must be >= 1, got {getattr(p, key)}")
     for key in ("max_travel_m", "voxel_m", "max_pair_gap_ms", "visibility_radius_m"):

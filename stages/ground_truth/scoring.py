@@ -34,7 +34,6 @@ class Scorer:
     depth: dict[str, DepthScore] = field(default_factory=dict)
     flow: dict[str, FlowScore] = field(default_factory=dict)
     dynamic: DynamicScore = field(default_factory=DynamicScore)
-    _scored_scans: set[int] = field(default_factory=set)
 
     @classmethod
     def open(cls, truth_dir: Path, decoded: Path, lidar: str, rgb: str, sample_frames: np.ndarray,
@@ -75,12 +74,11 @@ class Scorer:
                                                                                  ~truth.dynamic_mask)
 
     def add_scan(self, scan: WorldScan) -> None:
-        """Score the dynamic labels of a scan (once)."""
-        if scan.pos in self._scored_scans or scan.dynamic is None or scan.scan not in self.frame_id_of_scan:
+        """Score the dynamic labels of a scan's labelled points (those that reached some camera image)."""
+        if scan.scan not in self.frame_id_of_scan or not scan.labelled.any():
             return
-        self._scored_scans.add(scan.pos)
-        truth = truth_api.truth_lidar_dynamic(self.run, self.frame_id_of_scan[scan.scan])
-        self.dynamic.add(scan.dynamic, truth.ravel()[scan.pixel])
+        truth = truth_api.truth_lidar_dynamic(self.run, self.frame_id_of_scan[scan.scan]).ravel()[scan.pixel]
+        self.dynamic.add(scan.dynamic[scan.labelled], truth[scan.labelled])
 
     def report(self) -> dict[str, Any]:
         """{camera: {method: metrics}}, plus `dynamic_points`."""

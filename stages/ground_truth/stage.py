@@ -38,10 +38,11 @@ from pipeline.shards import ShardWriter
 from pipeline.stage_contract import StageInputs
 from stages.clock_sync import api as synced_api
 from stages.decode import api as decoded_api
+from stages.ground_truth import zbuffer
 from stages.ground_truth.encoding import decode_depth_m, encode_depth_cm, encode_flow
 from stages.ground_truth.flow import ego_flow
 from stages.ground_truth.free_space import BeamGrid
-from stages.ground_truth.label import ProjectionRule, dynamic_mask, label_depth
+from stages.ground_truth.label import ProjectionRule, dilated_mask, label_depth
 from stages.ground_truth.layout import QA_STREAM, REPORT_FILE, STAGE_NAME
 from stages.ground_truth.masks import MaskSource, mask_source
 from stages.ground_truth.params import GroundTruthParams, check_params
@@ -146,18 +147,9 @@ def scan_window(p: GroundTruthParams, job: GroundTruthJob) -> ScanWindow:
         return world_scan(pos, deskewed, col.t_ns, col.mapped, job.traj, job.body_T_lidar,
                           deskewed.pixel_shift_by_row)
 
-    rule = DynamicRule(p.dynamic_window_scans, p.dynamic_min_votes, p.dynamic_margin_m, p.dynamic_margin_rel)
+    rule = DynamicRule(p.dynamic_window_scans, p.dynamic_voter_stride, p.dynamic_min_votes, p.dynamic_margin_m,
+                       p.dynamic_margin_rel)
     return ScanWindow(odometry_api.iter_deskewed_scans(job.odometry), make, int(job.scan_ids.size), job.grid, rule)
-
-
-def accumulated_points(p: GroundTruthParams, scans: list[WorldScan]) -> np.ndarray:
-    """(N,3) float32 static world points of the window scans (voxel-consistency filtered with `voxel_filter`)."""
-    pts = [s.static_points for s in scans if s.static_points is not None]
-    points = np.concatenate(pts) if pts else np.zeros((0, 3), np.float32)
-    if p.voxel_filter:
-        tags = np.concatenate([np.full(x.shape[0], i, np.int64) for i, x in enumerate(pts)])
-        points = points[voxel_consistent(points.astype(np.float64), tags, p.voxel_m, p.voxel_min_scans)]
-    return points
 
 
 @dataclass
@@ -174,26 +166,48 @@ class SampleLabels:
 
 def label_sample(p: GroundTruthParams, job: GroundTruthJob, window: ScanWindow, samples: Samples, s: int,
                  masks: MaskSource, rule: ProjectionRule) -> tuple[list[SampleLabels], int]:
-    """Our labels of sample `s` for every camera, and the number of scans accumulated."""
+    """Our labels of sample `s` for every camera, and the number of scans accumulated.
+
+    The window's points are projected into every camera at the sample time; the points that land in some image
+    are labelled for motion (`ScanWindow.label`, once per point); the dynamic ones are left out of the depth,
+    and those of the scans within mask_window_scans of the nearest scan make the image's dynamic mask."""
     j0, t, t2 = int(samples.lidar_pos[s]), int(samples.t_ns[s]), int(samples.flow_t_ns[s])
     body_t, body_t2 = job.traj.poses_at(np.array([t, t2]))
     pos = window_positions(j0, p.window_scans, job.scan_ids.size, job.body_positions_m, body_t[:3, 3],
                            p.max_travel_m)
-    static = accumulated_points(p, [window.get(int(k)) for k in pos])
-    near = range(max(0, j0 - p.mask_window_scans), min(job.scan_ids.size, j0 + p.mask_window_scans + 1))
-    dyn_parts = [window.get(k).dynamic_points for k in near]
-    dyn = np.concatenate([d for d in dyn_parts if d is not None])
+    scans = [window.get(int(k)) for k in pos]
+    sizes = np.array([sc.points_world_m.shape[0] for sc in scans])
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    points = np.concatenate([sc.points_world_m for sc in scans])
+    poses = {}
+    projected = {}
+    for cam in job.cameras:
+        poses[cam.name] = body_t @ cam.body_T_rect
+        projected[cam.name] = zbuffer.project(points, np.linalg.inv(poses[cam.name]), cam.K, cam.width, cam.height,
+                                              p.min_depth_m, p.max_depth_m)
+    in_view = np.zeros(points.shape[0], bool)
+    for pix, _ in projected.values():
+        in_view |= pix >= 0
+    for i, sc in enumerate(scans):
+        window.label(sc, np.flatnonzero(in_view[starts[i]:starts[i + 1]]))
+    dynamic = np.concatenate([sc.dynamic for sc in scans])
+    near = np.repeat(np.abs(pos - j0) <= p.mask_window_scans, sizes)
+    drop = dynamic.copy()
+    if p.voxel_filter:
+        cand = np.flatnonzero(in_view & ~dynamic)
+        tags = np.repeat(np.arange(len(scans)), sizes)[cand]
+        drop[cand[~voxel_consistent(points[cand].astype(np.float64), tags, p.voxel_m, p.voxel_min_scans)]] = True
     out = []
     for cam in job.cameras:
-        world_T_rect = body_t @ cam.body_T_rect
-        rect_T_world = np.linalg.inv(world_T_rect)
-        mask = dynamic_mask(dyn, cam, rect_T_world, rule)
+        pix, z = projected[cam.name]
+        mask = dilated_mask(pix[dynamic & near & (pix >= 0)], cam, p.mask_dilate_deg)
         extra = masks.mask(cam.name, int(samples.frame[s]), (cam.height, cam.width))
         if extra is not None:
             mask = mask | extra
-        depth = label_depth(static, mask, cam, rect_T_world, rule)
+        depth = label_depth(np.where(drop, -1, pix), z, mask, cam, rule)
         depth_cm = encode_depth_cm(depth.depth_m)
         depth_q = decode_depth_m(depth_cm)
+        world_T_rect = poses[cam.name]
         flow = ego_flow(depth_q, cam.K, np.linalg.inv(body_t2 @ cam.body_T_rect) @ world_T_rect)
         out.append(SampleLabels(cam, depth_q, depth_cm, flow, mask, world_T_rect))
     return out, int(pos.size)
@@ -310,15 +324,17 @@ def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
                     t_flow = int(job.scan_t_ns[ref_target]) if ref_target >= 0 else -1
                     shards[lab.camera.name].add(lab.depth_cm, encode_flow(lab.flow_px), lab.dynamic_mask, frame,
                                                 int(job.scan_t_ns[j0]), -1, t_flow, n_ref, int(job.scan_ids[j0]))
+            gone = window.release_before(j0 - max(p.window_scans, p.reference_window, p.mask_window_scans))
             if scorer is not None:
                 t3 = time.perf_counter()
-                for k in list(window.held):
-                    if window.held[k].dynamic is not None:
-                        scorer.add_scan(window.held[k])
+                for scan in gone:
+                    scorer.add_scan(scan)
                 if scored:
                     score_sample(scorer, job, p, samples, s, ours, ref, ref_target)
                 seconds["scoring"] += time.perf_counter() - t3
-            window.release_before(j0 - max(p.window_scans, p.reference_window, p.mask_window_scans))
+        if scorer is not None:
+            for scan in window.release_before(job.scan_ids.size + p.dynamic_window_scans + 1):
+                scorer.add_scan(scan)
         for cam in job.cameras:
             shards[cam.name].flush()
             writer.set_info(f"{cam.name}/frames", camera=cam.info(), method=p.method, frames=shards[cam.name].written,

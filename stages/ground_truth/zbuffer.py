@@ -7,9 +7,9 @@ its projection (rounding, not the reference's truncation).
 1. `project` transforms (N,3) world points into the camera and gives each its pixel (or -1) and z;
 2. `nearest_depth` is the plain min-z z-buffer;
 3. `see_through` rejects pixels whose nearest point lies behind a nearer surface on two opposite sides (above
-   and below, or left and right, within a radius that shrinks with depth): a far surface seen through the
-   gaps between the scan lines of a near one. A depth edge (nearer points on one side only) and the ground (nearer
-   below, farther above) pass;
+   and below in the same column, or left and right in the same row, within a radius that shrinks with depth): a
+   far surface seen through the gaps between the scan lines of a near one. A depth edge (nearer points on one side
+   only) and the ground (nearer below, farther above) pass;
 4. `surface_depth` averages, per kept pixel, the points within `band_rel` behind the nearest one (the LiDAR's
    range noise and the pixel's own footprint averaged, not the minimum of the noise);
 5. `fill_holes` gives a one-pixel hole the mean of its 8 neighbours when at least 6 are valid and they lie on
@@ -62,10 +62,12 @@ def nearest_depth(pix: np.ndarray, z: np.ndarray, width: int, height: int) -> np
 
 @njit(cache=True, parallel=True)
 def see_through(zmin: np.ndarray, max_radius_px: int, radius_px_m: float, rel: float) -> np.ndarray:
-    """(H,W) bool: pixels whose nearest point is hidden by a nearer surface on two opposite sides.
+    """(H,W) bool: pixels whose nearest point is hidden by a nearer surface on two opposite sides: within r
+    pixels above and below in the same column, or left and right in the same row.
 
-    The neighbourhood radius of a pixel at depth z is min(max_radius_px, radius_px_m / z) pixels, at least 1
-    (radius_px_m = focal length (px) times the metric radius of the test)."""
+    r = min(max_radius_px, radius_px_m / z) pixels, at least 1, for a pixel at depth z (radius_px_m = focal length
+    (px) times the metric radius of the test). A neighbour is nearer when its depth is below (1 - rel) z. Same row
+    and column only: the ground (nearer below, farther above, equal beside) and slanted walls pass."""
     h, w = zmin.shape
     hidden = np.zeros((h, w), np.bool_)
     for v in prange(h):
@@ -76,23 +78,11 @@ def see_through(zmin: np.ndarray, max_radius_px: int, radius_px_m: float, rel: f
             r = min(max_radius_px, max(1, int(radius_px_m / z + 0.5)))
             front = z * (1.0 - rel)
             up = down = left = right = False
-            for dv in range(-r, r + 1):
-                vv = v + dv
-                if vv < 0 or vv >= h:
-                    continue
-                for du in range(-r, r + 1):
-                    uu = u + du
-                    if uu < 0 or uu >= w or (dv == 0 and du == 0):
-                        continue
-                    if zmin[vv, uu] < front:
-                        if dv < 0:
-                            up = True
-                        elif dv > 0:
-                            down = True
-                        if du < 0:
-                            left = True
-                        elif du > 0:
-                            right = True
+            for d in range(1, r + 1):
+                up = up or (v - d >= 0 and zmin[v - d, u] < front)
+                down = down or (v + d < h and zmin[v + d, u] < front)
+                left = left or (u - d >= 0 and zmin[v, u - d] < front)
+                right = right or (u + d < w and zmin[v, u + d] < front)
             hidden[v, u] = (up and down) or (left and right)
     return hidden
 

@@ -99,6 +99,7 @@ h1 { font-size: 1.6rem; margin: 0 0 .25rem; }
 h2 { font-size: 1.25rem; margin: 0; }
 h3 { font-size: 1rem; margin: 1.2rem 0 .4rem; color: var(--muted); text-transform: uppercase;
      letter-spacing: .04em; }
+h4 { font-size: .95rem; margin: .9rem 0 .2rem; }
 .sub { color: var(--muted); margin: 0 0 1.2rem; }
 section.output { border: 1px solid var(--line); border-radius: 6px; padding: 1rem 1.2rem; margin: 1.2rem 0; }
 section.output > header { display: flex; gap: 1rem; align-items: baseline; flex-wrap: wrap; }

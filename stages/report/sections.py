@@ -3,7 +3,8 @@
 Everything is rendered generically from the manifest schema (`pipeline.shards.ShardWriter._commit`): stage,
 code version, params, inputs with hashes, streams with rows and counts, warnings, `qa.input_damage`,
 `qa.accuracy`, the remaining `qa` values, and the figures and videos the manifest lists. No stage-specific code:
-a new stage's output shows up as soon as it writes a manifest.
+a new stage's output shows up as soon as it writes a manifest. One addition: a ground_truth output's accuracy
+is also shown as its labelling methods side by side (`stages.report.ground_truth`), the full list collapsed.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from stages.report import ground_truth
 from stages.report.collect import BROWSER_CODECS, Media, OutputView, as_mapping, media_of, video_codec
 from stages.report.html import Html, data_uri, details, esc, format_value, join, table, tag
 
@@ -180,7 +182,14 @@ def output_section(view: OutputView, ctx: RenderContext) -> Html:
     if accuracy is None:
         parts.append(none("no truth"))
     elif isinstance(accuracy, Mapping) and accuracy:
-        parts.append(kv_table(accuracy, "metric", "value"))
+        compared = Html("")
+        if manifest.get("stage") == ground_truth.STAGE:
+            compared = ground_truth.comparison(accuracy, as_mapping(params))
+        if compared:
+            parts.append(compared)
+            parts.append(details(f"all {len(flatten(accuracy))} metrics", kv_table(accuracy, "metric", "value")))
+        else:
+            parts.append(kv_table(accuracy, "metric", "value"))
     else:
         parts.append(render_value(accuracy))
 
