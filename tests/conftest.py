@@ -86,6 +86,43 @@ def sync_faults_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _simulate(tmp_path_factory.mktemp("sync_faults") / "run", "sync", 30.0, 2, faults)
 
 
+SEED11 = 11
+SEED11_DURATION_S = 15.0
+
+
+@pytest.fixture(scope="session")
+def odo_seed11_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A `mini` recording (15 s, seed 11, no faults) that only the accuracy tests of odometry and ground truth use
+    (not tuned to the seed-0 recording the output tests see)."""
+    from stages.simulate.presets import get_preset
+    from stages.simulate.run import simulate
+
+    out = tmp_path_factory.mktemp("odo_seed11") / "run"
+    simulate(get_preset("mini", SEED11_DURATION_S), SEED11, (), out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def odo_seed11_synced(odo_seed11_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(decoded, synced) of `odo_seed11_run`."""
+    from tests.helpers.stage_runs import decode_and_sync
+
+    return decode_and_sync(odo_seed11_run, tmp_path_factory.mktemp("odo_seed11_work"))
+
+
+@pytest.fixture(scope="session")
+def odo_default_run(odo_seed11_run: Path, odo_seed11_synced: tuple[Path, Path],
+                    tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The odometry output of `odo_seed11_run` with the stage's defaults (kiss-icp + refinement), with truth."""
+    from stages.odometry.params import OdometryParams
+    from tests.helpers.stage_runs import odometry
+
+    decoded, synced = odo_seed11_synced
+    return odometry(odo_seed11_run, decoded, synced, tmp_path_factory.mktemp("odo_default") / "odometry",
+                    OdometryParams())
+
+
+
 def _needs_recording(item: pytest.Item) -> bool:
     """True when the test uses a simulated recording: a fixture whose name ends in `_run`, or one built on one
     (decoded/synced variants; pytest's fixture closure lists every fixture a test depends on)."""

@@ -39,7 +39,9 @@ class GroundTruthParams:
         at most visibility_radius_deg (both as angles through the camera's focal length: the same scene
         neighbourhood in every camera); visibility_rel (a neighbour is "in front" when nearer by this share of
         the depth); surface_band_rel (points within this share behind the nearest one are averaged into the
-        pixel's depth); fill_holes (one-pixel holes surrounded by one surface get their neighbours' mean).
+        pixel's depth); fill_holes (one-pixel holes surrounded by one surface get their neighbours' mean);
+        edge_rel (the outer ring of a near object, pixels with a 4-neighbour farther by more than this share of
+        their depth, is left without depth: its centre often sees the background).
     Flow (`flow`): flow_gap_frames (the later frame is this many camera frames on: 20 = 0.2 s at 100 Hz, the
         reference's 2 scans).
     Method: "ours" or "reference" (REFERENCE_PIPELINE 4: +-reference_window scans at scan time, voxel filter,

@@ -73,6 +73,13 @@ class Scorer:
             self.flow.setdefault(f"{cam.name}/{method}/{name}", FlowScore()).add(flow, truth_flow,
                                                                                  ~truth.dynamic_mask)
 
+    def truth_labels(self, cam: RectifiedCamera, frame: int, frame2: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Truth depth (H,W) m of `frame` and its truth flow (H,W,2) px to `frame2` (None: frame2 has no truth
+        time), for the QA figures."""
+        truth = truth_api.read_truth_depth(self.run, cam.name, frame)
+        flow = self._truth_flow(cam, truth.depth_m, frame, frame2) if frame2 in self.true_t_ns else None
+        return truth.depth_m, flow
+
     def add_scan(self, scan: WorldScan) -> None:
         """Score the dynamic labels of a scan's labelled points (those that reached some camera image)."""
         if scan.scan not in self.frame_id_of_scan or not scan.labelled.any():

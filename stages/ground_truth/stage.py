@@ -46,6 +46,7 @@ from stages.ground_truth.label import ProjectionRule, dilated_mask, label_depth
 from stages.ground_truth.layout import QA_STREAM, REPORT_FILE, STAGE_NAME
 from stages.ground_truth.masks import MaskSource, mask_source
 from stages.ground_truth.params import GroundTruthParams, check_params
+from stages.ground_truth.qa_figure import FigureFrame, write_figures
 from stages.ground_truth.reference import reference_depth, voxel_consistent
 from stages.ground_truth.samples import Samples, choose_samples, nearest_index, window_positions
 from stages.ground_truth.scan_window import DynamicRule, ScanWindow, WorldScan, world_scan
@@ -271,6 +272,32 @@ def score_sample(scorer: Any, job: GroundTruthJob, p: GroundTruthParams, samples
                        {f"flow_gap{p.reference_flow_gap_scans}scans": (lab.flow_px, target)})
 
 
+def figure_sample(samples: Samples, scorer: Any) -> int:
+    """The sample drawn in the QA figures: the middle one (with truth: the scored one nearest the middle)."""
+    mid = len(samples) // 2
+    if scorer is None or not scorer.frames:
+        return mid
+    scored = np.flatnonzero(np.isin(samples.frame, np.fromiter(scorer.frames, np.int64)))
+    return int(scored[np.argmin(np.abs(scored - mid))]) if scored.size else mid
+
+
+def figure_frames(samples: Samples, s: int, scorer: Any, ours: list[SampleLabels] | None,
+                  ref: list[SampleLabels] | None) -> list[FigureFrame]:
+    """The QA figure frames of sample `s`: our labels with the reference's beside them (method reference: its
+    labels alone), truth depth (and, for ours, truth flow over our gap) when the frame is scored."""
+    frame, frame2 = int(samples.frame[s]), int(samples.flow_frame[s])
+    refs = {lab.camera.name: lab.depth_m for lab in ref or []} if ours is not None else {}
+    out = []
+    for lab in ours if ours is not None else ref or []:
+        truth_depth = truth_flow = None
+        if scorer is not None and scorer.wants(frame):
+            truth_depth, truth_flow = scorer.truth_labels(lab.camera, frame, frame2)
+            truth_flow = truth_flow if ours is not None else None
+        out.append(FigureFrame(lab.camera, frame, int(samples.t_ns[s]), lab.depth_m, lab.flow_px,
+                               refs.get(lab.camera.name), truth_depth, truth_flow))
+    return out
+
+
 def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
     """Run the stage (see the module docstring). Returns 0."""
     p = params
@@ -295,6 +322,8 @@ def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
     masks = mask_source(p.mask_dir)
     rule = projection_rule(p)
     seconds = {"ours": 0.0, "reference": 0.0, "scoring": 0.0}
+    drawn = figure_sample(samples, scorer) if p.figure else -1
+    figures: list[FigureFrame] = []
     with ShardWriter(out, STAGE_NAME, to_jsonable(p), shard_inputs) as writer:
         shards = {cam.name: CameraShards(writer, cam, p.frames_per_chunk, p.flow_gap_frames) for cam in job.cameras}
         window = scan_window(p, job)
@@ -314,6 +343,8 @@ def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
             seconds["reference"] += t2 - t1
             stored = ours if p.method == "ours" else ref
             assert stored is not None
+            if s == drawn:
+                figures = figure_frames(samples, s, scorer, ours, ref)
             j0 = int(samples.lidar_pos[s])
             for lab in stored:
                 if p.method == "ours":
@@ -344,13 +375,16 @@ def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
         writer.set_info(SAMPLES_STREAM, rule=p.sample, samples=len(samples), seconds=seconds,
                         frames_per_s=len(samples) / max(seconds["ours"] + seconds["reference"], 1e-9))
         if scorer is not None:
-            write_report(writer, scorer, p, job, out, seconds, len(samples))
+            write_report(writer, scorer, p, job, seconds, len(samples))
+        if figures:
+            writer.qa["figures"] = write_figures(writer, QA_STREAM, figures, Path(inputs["decoded"]),  # type: ignore[arg-type]
+                                                 job.rgb.name)
     return 0
 
 
-def write_report(writer: ShardWriter, scorer: Any, p: GroundTruthParams, job: GroundTruthJob, out: Path,
+def write_report(writer: ShardWriter, scorer: Any, p: GroundTruthParams, job: GroundTruthJob,
                  seconds: dict[str, float], n_samples: int) -> None:
-    """`ground_truth_report.json`, the manifest's qa (flat accuracy) and the QA figures."""
+    """`ground_truth_report.json` and the manifest's qa (flat accuracy)."""
     from stages.ground_truth.evaluate import flatten
 
     report = {"metrics": scorer.report(), "samples": n_samples, "scored_frames": len(scorer.frames),
@@ -359,7 +393,3 @@ def write_report(writer: ShardWriter, scorer: Any, p: GroundTruthParams, job: Gr
     (writer.path / REPORT_FILE).write_text(json.dumps(to_jsonable(report), indent=2, sort_keys=True))
     writer.qa["report"] = REPORT_FILE
     writer.qa["accuracy"] = flatten(report["metrics"])
-    if p.figure:
-        from stages.ground_truth.qa_figure import write_figures
-
-        writer.qa["figures"] = write_figures(writer, QA_STREAM, out)

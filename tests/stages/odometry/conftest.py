@@ -1,8 +1,9 @@
 """Fixtures of the odometry tests: simulated recordings decoded and clock-synced (session-scoped), and stage runs.
 
 `mini_run` (tests/conftest.py, seed 0) serves the output and error tests; the accuracy bound is checked on a
-mini sequence with a seed no other test uses (`odo_seed11_run`), so it is not tuned to the recording the
-other tests see. Fixture names end in `_run` / `_decoded` / `_synced`, so every test using them is `slow`.
+mini sequence with a seed the output tests do not use (`odo_seed11_run`, `odo_default_run`: tests/conftest.py,
+shared with the ground-truth accuracy test), so it is not tuned to the recording the other tests see.
+Fixture names end in `_run` / `_decoded` / `_synced`, so every test using them is `slow`.
 """
 
 from __future__ import annotations
@@ -13,10 +14,7 @@ from pathlib import Path
 import pytest
 
 from stages.odometry.params import OdometryParams
-from tests.stages.odometry.runs import decode_and_sync, odometry
-
-ACCURACY_SEED = 11
-ACCURACY_DURATION_S = 15.0
+from tests.helpers.stage_runs import odometry
 
 
 @pytest.fixture(scope="session")
@@ -32,32 +30,6 @@ def odo_first_pass_run(mini_run: Path, odo_mini_synced: tuple[Path, Path],
     decoded, synced = odo_mini_synced
     params = replace(OdometryParams(), refine_passes=0, scans_per_chunk=16)
     return odometry(mini_run, decoded, synced, tmp_path_factory.mktemp("odo_first") / "odometry", params)
-
-
-@pytest.fixture(scope="session")
-def odo_seed11_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A `mini` recording (15 s, seed 11, no faults) that only the odometry accuracy test uses."""
-    from stages.simulate.presets import get_preset
-    from stages.simulate.run import simulate
-
-    out = tmp_path_factory.mktemp("odo_seed11") / "run"
-    simulate(get_preset("mini", ACCURACY_DURATION_S), ACCURACY_SEED, (), out)
-    return out
-
-
-@pytest.fixture(scope="session")
-def odo_seed11_synced(odo_seed11_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(decoded, synced) of `odo_seed11_run`."""
-    return decode_and_sync(odo_seed11_run, tmp_path_factory.mktemp("odo_seed11_work"))
-
-
-@pytest.fixture(scope="session")
-def odo_default_run(odo_seed11_run: Path, odo_seed11_synced: tuple[Path, Path],
-                    tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The odometry output of `odo_seed11_run` with the stage's defaults (kiss-icp + refinement), with truth."""
-    decoded, synced = odo_seed11_synced
-    return odometry(odo_seed11_run, decoded, synced, tmp_path_factory.mktemp("odo_default") / "odometry",
-                    OdometryParams())
 
 
 @pytest.fixture(scope="session")

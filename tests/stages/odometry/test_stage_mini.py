@@ -12,7 +12,7 @@ import pytest
 from pipeline.errors import OctoError
 from stages.odometry import STAGE, api
 from stages.odometry.params import OdometryParams
-from tests.stages.odometry.runs import odometry
+from tests.helpers.stage_runs import odometry
 
 STEP_METRICS = {"ape_trans_rmse_m", "ape_rot_rmse_deg", "rpe_0.2s_trans_rms_m", "rpe_0.2s_rot_rms_deg",
                 "rpe_10m_trans_rms_m", "rpe_10m_rot_rms_deg", "drift_pct", "velocity_rmse_mps"}
