@@ -43,13 +43,13 @@ odometry:
   smooth: true
 
 # Ground truth (stages/ground_truth/params.py: GroundTruthParams): per LiDAR scan the nearest left RGB frame,
-# labelled at its mid-exposure time in the rectified RGB and event cameras: +-30 scans within 25 m of travel,
+# labelled at its mid-exposure time in the rectified RGB and event cameras: +-30 scans within 12 m of travel,
 # moving points removed by free-space carving, see-through test, depth uint16 cm, flow int16 x 8 over 20 frames
 # (0.2 s); the reference method is scored beside ours on simulated sequences.
 ground_truth:
   sample: lidar
   window_scans: 30
-  max_travel_m: 25.0
+  max_travel_m: 12.0
   dynamic_window_scans: 10
   flow_gap_frames: 20
   method: ours

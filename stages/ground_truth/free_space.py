@@ -1,9 +1,11 @@
 """Dynamic points by free-space carving: a point that another scan's LiDAR saw through was not there then.
 
 For a query point X (world) and a neighbour scan k: X is expressed in the LiDAR frame of the column that would
-have measured it (the column's own pose: start from the middle column's, look the pixel up, take that column's
-pose, look up again), its direction gives the pixel (beam by elevation, column by azimuth, staggered layout),
-and the scan's measured range there is compared with |X|. A measured range beyond |X| + margin means the beam
+have measured it (the column's own pose: start from the previous point's column, look the pixel up, take that
+column's pose, look up again), its direction from that pixel's beam origin (the XYZ lookup table's offset: a
+point is offset + range * direction, 30-80 mm from the sensor origin on real Ouster sensors) gives the pixel
+(beam by elevation, column by azimuth, staggered layout), and the scan's measured range there is compared with
+X's range from the beam origin. A measured range beyond |X| + margin means the beam
 passed through X: a vote "X moved". Measured ranges are min-filtered over the 3x3 destaggered neighbourhood
 first, so that a beam grazing an edge or the ground next to X does not vote; pixels with no return count as
 infinitely far (a beam into the sky passed through X too). A static point keeps getting hit where it is (no
@@ -28,23 +30,28 @@ class BeamGrid:
     """The sensor's beams in its own frame: elevation per row and azimuth per pixel of the staggered image.
 
     row_elevation_rad (H,) float64; azimuth of pixel (h, w) = az0_rad[h] + w * daz_rad (mod 2 pi), daz_rad
-    signed; pixel_shift_by_row (H,) int64 (destaggering rolls row h by shift[h]).
+    signed; pixel_shift_by_row (H,) int64 (destaggering rolls row h by shift[h]); offset_m (H,W,3) float64 the
+    beam origin of each pixel (sensor frame, staggered).
     """
 
     row_elevation_rad: np.ndarray
     az0_rad: np.ndarray
     daz_rad: float
     pixel_shift_by_row: np.ndarray
+    offset_m: np.ndarray
 
     @classmethod
-    def from_directions(cls, direction: np.ndarray, pixel_shift_by_row: np.ndarray) -> BeamGrid:
-        """From the (H,W,3) unit beam directions of the sensor's XYZ lookup table (staggered layout)."""
+    def from_directions(cls, direction: np.ndarray, pixel_shift_by_row: np.ndarray,
+                        offset_m: np.ndarray | None = None) -> BeamGrid:
+        """From the (H,W,3) unit beam directions and beam origins of the sensor's XYZ lookup table (staggered
+        layout; offset_m None: every beam starts at the sensor origin)."""
         d = np.asarray(direction, np.float64)
         el = np.arctan2(d[..., 2], np.hypot(d[..., 0], d[..., 1]))
         az = np.arctan2(d[..., 1], d[..., 0])
         step = np.angle(np.exp(1j * np.diff(az, axis=1)))
         daz = float(np.median(step))
-        return cls(np.median(el, axis=1), az[:, 0].copy(), daz, np.asarray(pixel_shift_by_row, np.int64))
+        offset = np.zeros(d.shape) if offset_m is None else np.ascontiguousarray(offset_m, np.float64)
+        return cls(np.median(el, axis=1), az[:, 0].copy(), daz, np.asarray(pixel_shift_by_row, np.int64), offset)
 
     def lookup(self, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N,3) directions in the sensor frame -> row (N,) and column (N,) int64 (-1 outside the beams)."""
@@ -113,39 +120,46 @@ BLOCK = 256  # points per parallel task: a task walks its points in order, start
 
 @njit(cache=True, parallel=True)
 def free_votes(points: np.ndarray, origin: np.ndarray, lidar_R_world: np.ndarray, range_min: np.ndarray,
-               rows_el: np.ndarray, az0: np.ndarray, daz: float, margin_m: float, margin_rel: float,
-               votes: np.ndarray) -> None:
+               rows_el: np.ndarray, az0: np.ndarray, daz: float, offset: np.ndarray, margin_m: float,
+               margin_rel: float, votes: np.ndarray) -> None:
     """Add 1 to votes[i] for every point i (N,3 float32 world) that the neighbour scan saw through.
 
     origin (W,3) world position of each column's LiDAR; lidar_R_world (W,3,3) world -> LiDAR rotation per column;
-    range_min (H,W) float32 the scan's min-filtered measured ranges (inf = no return). The column search starts
-    at the previous point's column (points come in pixel order) and stops when the column repeats (at most 3
-    lookups)."""
+    range_min (H,W) float32 the scan's min-filtered measured ranges from the beam origins (inf = no return);
+    offset (H,W,3) float64 the beam origins (`BeamGrid.offset_m`). The pixel search starts at the previous
+    point's pixel (points come in pixel order) and stops when the pixel repeats (at most 4 lookups)."""
     order = np.argsort(rows_el)
     sorted_el = rows_el[order]
-    width = range_min.shape[1]
+    height, width = range_min.shape
     n = points.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
         c = width // 2
+        h = height // 2
         for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
             row = -1
-            q0 = q1 = q2 = 0.0
-            for _ in range(3):
+            converged = False
+            d0 = d1 = d2 = 0.0
+            for _ in range(4):
                 x = points[i, 0] - origin[c, 0]
                 y = points[i, 1] - origin[c, 1]
                 z = points[i, 2] - origin[c, 2]
-                q0 = lidar_R_world[c, 0, 0] * x + lidar_R_world[c, 0, 1] * y + lidar_R_world[c, 0, 2] * z
-                q1 = lidar_R_world[c, 1, 0] * x + lidar_R_world[c, 1, 1] * y + lidar_R_world[c, 1, 2] * z
-                q2 = lidar_R_world[c, 2, 0] * x + lidar_R_world[c, 2, 1] * y + lidar_R_world[c, 2, 2] * z
-                row = _row_of(np.arctan2(q2, np.hypot(q0, q1)), sorted_el, order)
+                d0 = lidar_R_world[c, 0, 0] * x + lidar_R_world[c, 0, 1] * y + lidar_R_world[c, 0, 2] * z
+                d1 = lidar_R_world[c, 1, 0] * x + lidar_R_world[c, 1, 1] * y + lidar_R_world[c, 1, 2] * z
+                d2 = lidar_R_world[c, 2, 0] * x + lidar_R_world[c, 2, 1] * y + lidar_R_world[c, 2, 2] * z
+                d0 -= offset[h, c, 0]
+                d1 -= offset[h, c, 1]
+                d2 -= offset[h, c, 2]
+                row = _row_of(np.arctan2(d2, np.hypot(d0, d1)), sorted_el, order)
                 if row < 0:
                     break
-                c_new = _col_of(np.arctan2(q1, q0), az0[row], daz, width)
-                if c_new == c:
+                c_new = _col_of(np.arctan2(d1, d0), az0[row], daz, width)
+                if c_new == c and row == h:
+                    converged = True
                     break
                 c = c_new
-            if row < 0:
+                h = row
+            if not converged:
                 continue
-            r = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-            if range_min[row, c] > r + margin_m + margin_rel * r:
+            r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if range_min[h, c] > r + margin_m + margin_rel * r:
                 votes[i] += 1

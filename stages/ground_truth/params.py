@@ -26,7 +26,9 @@ class GroundTruthParams:
         as the paper pairs them) or "every_frame"; max_pair_gap_ms: a scan farther than this from every frame
         gets no sample. Depth and flow are defined at the frame's own mid-exposure time.
     Accumulation (`accumulate`): window_scans (scans each side of the sample); max_travel_m (a scan whose body
-        position is farther than this from the body at the sample time is left out); min_depth_m, max_depth_m
+        position is farther than this from the body at the sample time is left out: LiDAR odometry's relative
+        rotation error grows with travel, 0.14 deg per 10 m on the seed-11 mini sequence, and moves far points
+        by pixels; 12 m halves the outliers of 25 m there for 2.4 points less coverage); min_depth_m, max_depth_m
         (z in the rectified camera); voxel_filter with voxel_m / voxel_min_scans (the reference's
         map-consistency filter: keep points whose voxel holds points of at least that many distinct scans).
     Dynamic points (`dynamic`): free-space carving in each neighbour scan's range image: a point is dynamic when
@@ -58,7 +60,7 @@ class GroundTruthParams:
     sample: SampleRule = "lidar"
     max_pair_gap_ms: float = 50.0
     window_scans: int = 30
-    max_travel_m: float = 25.0
+    max_travel_m: float = 12.0
     min_depth_m: float = 0.5
     max_depth_m: float = 100.0
     voxel_filter: bool = False

@@ -20,6 +20,8 @@ def nearest_index(sorted_t: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(N,) int64 index into non-decreasing `sorted_t` of the element nearest each `t` (ties: the earlier)."""
     sorted_t = np.asarray(sorted_t, np.int64)
     t = np.asarray(t, np.int64)
+    if sorted_t.size == 0:
+        raise ValueError("nearest_index: no times to choose from")
     if sorted_t.size == 1:
         return np.zeros(t.size, np.int64)
     j = np.clip(np.searchsorted(sorted_t, t), 1, sorted_t.size - 1)
@@ -51,7 +53,10 @@ def choose_samples(rule: str, frame: np.ndarray, frame_t_ns: np.ndarray, scan_t_
     order = np.argsort(frame_t_ns, kind="stable")
     frame, frame_t_ns = np.asarray(frame, np.int64)[order], np.asarray(frame_t_ns, np.int64)[order]
     counts: dict[str, int] = {}
-    if rule == "lidar":
+    if rule == "lidar" and frame.size == 0:
+        counts["scans_without_frame"] = int(np.asarray(scan_t_ns).size)
+        picked = np.zeros(0, np.int64)
+    elif rule == "lidar":
         idx = nearest_index(frame_t_ns, scan_t_ns)
         near = np.abs(frame_t_ns[idx] - scan_t_ns) <= max_pair_gap_ns
         counts["scans_without_frame"] = int((~near).sum())
@@ -62,10 +67,11 @@ def choose_samples(rule: str, frame: np.ndarray, frame_t_ns: np.ndarray, scan_t_
     by_frame = {int(f): i for i, f in enumerate(frame)}
     target = np.array([by_frame.get(int(frame[i]) + gap_frames, -1) for i in picked], np.int64)
     lo, hi = span_ns
-    t = frame_t_ns[picked]
-    inside = (t >= lo) & (t <= hi) & (target >= 0)
-    t_target = np.where(target >= 0, frame_t_ns[np.maximum(target, 0)], 0)
-    inside &= (t_target >= lo) & (t_target <= hi)
+    has_target = target >= 0
+    counts["frames_without_flow_target"] = int((~has_target).sum())
+    picked, target = picked[has_target], target[has_target]
+    t, t_target = frame_t_ns[picked], frame_t_ns[target]
+    inside = (t >= lo) & (t <= hi) & (t_target >= lo) & (t_target <= hi)
     counts["frames_outside_trajectory"] = int((~inside).sum())
     picked, target = picked[inside], target[inside]
     t = frame_t_ns[picked]

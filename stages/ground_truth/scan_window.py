@@ -49,9 +49,10 @@ class WorldScan:
 
 
 def world_scan(pos: int, deskewed: DeskewedScan, column_t_ns: np.ndarray, column_mapped: np.ndarray,
-               traj: Trajectory, body_T_lidar: np.ndarray, shift: np.ndarray) -> WorldScan:
+               traj: Trajectory, body_T_lidar: np.ndarray, grid: BeamGrid) -> WorldScan:
     """`deskewed` (body frame at its t_ns) in the world frame, with per-column LiDAR poses at `column_t_ns`
-    (clamped into the trajectory span: the first scan's early columns lie before its first knot)."""
+    (clamped into the trajectory span: the first scan's early columns lie before its first knot) and each
+    point's range from its beam origin (`grid.offset_m`) in its column's LiDAR frame, as free_votes measures it."""
     h, w = deskewed.valid.shape
     world_T_body = traj.poses_at(np.array([deskewed.t_ns]))[0]
     pixel = np.flatnonzero(deskewed.valid.ravel()).astype(np.int64)
@@ -62,13 +63,16 @@ def world_scan(pos: int, deskewed: DeskewedScan, column_t_ns: np.ndarray, column
     world_T_lidar = traj.poses_at(t_col) @ body_T_lidar
     origin = np.ascontiguousarray(world_T_lidar[:, :3, 3])
     lidar_R_world = np.ascontiguousarray(np.transpose(world_T_lidar[:, :3, :3], (0, 2, 1)))
+    col = pixel % w
+    p_lidar = np.einsum("nij,nj->ni", lidar_R_world[col], points.astype(np.float64) - origin[col])
     rng = np.full(h * w, np.inf, np.float64)
-    rng[pixel] = np.linalg.norm(points.astype(np.float64) - origin[pixel % w], axis=1)
+    rng[pixel] = np.linalg.norm(p_lidar - grid.offset_m.reshape(-1, 3)[pixel], axis=1)
     rng = rng.reshape(h, w)
     rng[:, ~column_mapped] = UNKNOWN_RANGE
     n = pixel.size
     return WorldScan(pos, deskewed.scan, deskewed.t_ns, world_T_body, points, pixel, origin, lidar_R_world,
-                     min_filtered_range(rng, shift).astype(np.float32), np.zeros(n, bool), np.zeros(n, bool))
+                     min_filtered_range(rng, grid.pixel_shift_by_row).astype(np.float32), np.zeros(n, bool),
+                     np.zeros(n, bool))
 
 
 @dataclass(frozen=True)
@@ -129,7 +133,7 @@ class ScanWindow:
             v = self.held.get(k)
             if v is not None:
                 free_votes(points, v.origin_world_m, v.lidar_R_world, v.range_min_m, g.row_elevation_rad, g.az0_rad,
-                           g.daz_rad, self.rule.margin_m, self.rule.margin_rel, votes)
+                           g.daz_rad, g.offset_m, self.rule.margin_m, self.rule.margin_rel, votes)
         scan.dynamic[todo] = votes >= self.rule.min_votes
         scan.labelled[todo] = True
 

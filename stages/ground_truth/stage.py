@@ -129,7 +129,7 @@ def open_job(p: GroundTruthParams, inputs: StageInputs) -> GroundTruthJob:
         decoded_api.lidar_sensor_info(Path(inputs["decoded"]), lidar))  # type: ignore[arg-type]
     traj = odometry_api.trajectory(odometry)
     return GroundTruthJob(synced, odometry, lidar, rgb, tuple(cams), _matrix(rig.sensors[lidar].body_T_sensor),
-                          BeamGrid.from_directions(geometry.direction, geometry.pixel_shift_by_row),
+                          BeamGrid.from_directions(geometry.direction, geometry.pixel_shift_by_row, geometry.offset_m),
                           traj, scan_ids, scan_t, frames.column("frame").to_numpy().astype(np.int64),
                           frames.column("t_ns").to_numpy().astype(np.int64), traj.poses_at(scan_t)[:, :3, 3])
 
@@ -145,8 +145,7 @@ def scan_window(p: GroundTruthParams, job: GroundTruthJob) -> ScanWindow:
 
     def make(pos: int, deskewed: odometry_api.DeskewedScan) -> WorldScan:
         col = synced_api.lidar_column_times(job.synced, job.lidar, deskewed.scan)
-        return world_scan(pos, deskewed, col.t_ns, col.mapped, job.traj, job.body_T_lidar,
-                          deskewed.pixel_shift_by_row)
+        return world_scan(pos, deskewed, col.t_ns, col.mapped, job.traj, job.body_T_lidar, job.grid)
 
     rule = DynamicRule(p.dynamic_window_scans, p.dynamic_voter_stride, p.dynamic_min_votes, p.dynamic_margin_m,
                        p.dynamic_margin_rel)

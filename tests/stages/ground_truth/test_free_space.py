@@ -175,7 +175,7 @@ def _votes(points: np.ndarray, origin: np.ndarray, lidar_R_world: np.ndarray, ra
     out = np.zeros(points.shape[0], np.int32) if votes is None else votes
     free_votes(np.ascontiguousarray(points, np.float32), origin, lidar_R_world,
                np.ascontiguousarray(range_min, np.float32), grid.row_elevation_rad, grid.az0_rad, grid.daz_rad,
-               margin_m, margin_rel, out)
+               grid.offset_m, margin_m, margin_rel, out)
     return out
 
 
@@ -303,13 +303,13 @@ def test_min_filter_neighbour_in_the_destaggered_row_above_blocks_the_vote(ideal
     assert _votes(query, origin, rot, range_min, grid).tolist() == [0, 1]
 
 
-@pytest.mark.xfail(strict=True, reason="free_votes looks pixels up by the direction from the sensor origin, not "
-                   "from the beam origin (LUT offset, 78 mm up on the OS2): static points within ~15 m map 2-3 "
-                   "rows above their own beam, outside the 3x3 min filter")
 def test_static_edge_of_a_near_wall_is_not_voted_free_by_its_own_scan(os2: tuple) -> None:
     """A scan votes on its own points (same pose): a wall at 10 m whose top edge is at sensor height, the far
-    wall at 40 m above it. None of the near wall's points may be voted free by the very scan that hit them."""
-    _, geo, grid = os2
+    wall at 40 m above it. None of the near wall's points may be voted free by the very scan that hit them: the
+    lookup must start each beam at its own origin (the LUT offset, 78 mm above the sensor origin on the OS2);
+    from the sensor origin, the points within ~15 m map 2-3 rows above their own beam."""
+    _, geo, _ = os2
+    grid = BeamGrid.from_directions(geo.direction, geo.pixel_shift_by_row, geo.offset_m)
     d, o = geo.direction, geo.offset_m
     w = d.shape[1]
     forward = d[..., 0] > 1e-3
@@ -318,8 +318,12 @@ def test_static_edge_of_a_near_wall_is_not_voted_free_by_its_own_scan(os2: tuple
     xyz_near = o + t_near[..., None] * d
     on_near = forward & (xyz_near[..., 2] < 0.0) & (np.abs(xyz_near[..., 1]) < 5.0)
     xyz = o + np.where(on_near, t_near, t_far)[..., None] * d
-    rng = np.where(forward, np.linalg.norm(xyz, axis=-1), np.inf)  # as world_scan: |point - sensor origin|
+    rng = np.where(forward, np.where(on_near, t_near, t_far), np.inf)  # as world_scan: from the beam origin
     origin, rot = _poses(w, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0)
     votes = _votes(xyz[on_near], origin, rot, min_filtered_range(rng, geo.pixel_shift_by_row), grid)
     assert on_near.sum() > 1000
     assert votes.sum() == 0
+    from_sensor_origin = BeamGrid.from_directions(geo.direction, geo.pixel_shift_by_row)
+    rng_sensor = np.where(forward, np.linalg.norm(xyz, axis=-1), np.inf)
+    assert _votes(xyz[on_near], origin, rot, min_filtered_range(rng_sensor, geo.pixel_shift_by_row),
+                  from_sensor_origin).sum() > 100  # not vacuous: the lookup without the offset fails here

@@ -94,9 +94,6 @@ def test_file_without_a_mask_member_is_a_config_error_listing_its_members(tmp_pa
     assert str(path) in str(err.value) and "seg" in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="masks.py casts any dtype to bool (np.asarray(d['mask'], bool)): a float probability map "
-                   "silently becomes True wherever it is non-zero")
 def test_non_boolean_mask_is_a_config_error_naming_the_file(tmp_path: Path) -> None:
     """A float32 mask (a probability map written by mistake) is not a bool mask: ConfigError naming the file."""
     prob = np.full(SHAPE, 0.05, np.float32)
@@ -110,10 +107,6 @@ def test_non_boolean_mask_is_a_config_error_naming_the_file(tmp_path: Path) -> N
                          "dropped from a map that was 0.05 everywhere")
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="masks.py lets np.load's errors through: a damaged zip is a zipfile.BadZipFile (other "
-                   "garbage a ValueError about pickled data) and a .npy file under the .npz name a TypeError (no "
-                   "context manager), none naming the file")
 @pytest.mark.parametrize("content", ["garbage", "npy"])
 def test_unreadable_mask_file_is_a_pipeline_error_naming_the_file(tmp_path: Path, content: str) -> None:
     """A truncated/garbage file, or a bare .npy saved under the .npz name, stops with an OctoError naming it."""

@@ -39,7 +39,8 @@ def test_lidar_rule_pairs_each_scan_with_its_nearest_frame_within_the_gap() -> N
     assert s.flow_frame.tolist() == [25, 35, 45, 55]
     np.testing.assert_array_equal(s.flow_t_ns, t[s.flow_frame])
     assert s.lidar_pos.tolist() == [0, 1, 2, 3]
-    assert counts == {"scans_without_frame": 0, "scans_sharing_a_frame": 0, "frames_outside_trajectory": 1}
+    assert counts == {"scans_without_frame": 0, "scans_sharing_a_frame": 0, "frames_without_flow_target": 1,
+                      "frames_outside_trajectory": 0}
 
 
 def test_lidar_rule_counts_scans_far_from_every_frame_and_shared_frames() -> None:
@@ -51,7 +52,8 @@ def test_lidar_rule_counts_scans_far_from_every_frame_and_shared_frames() -> Non
     scan_t = T0 + np.array([100, 102, 500, 800]) * MS  # 100 and 102 ms both nearest frame 10; 500 ms in the drop
     s, counts = choose_samples("lidar", frame, t, scan_t, (int(t[0]), int(t[-1])), 5 * MS, 5)
     assert s.frame.tolist() == [10, 80]
-    assert counts == {"scans_without_frame": 1, "scans_sharing_a_frame": 1, "frames_outside_trajectory": 0}
+    assert counts == {"scans_without_frame": 1, "scans_sharing_a_frame": 1, "frames_without_flow_target": 0,
+                      "frames_outside_trajectory": 0}
     assert s.lidar_pos.tolist() == [0, 3]
 
 
@@ -77,7 +79,7 @@ def test_frames_outside_the_trajectory_or_whose_flow_target_is_are_left_out_and_
     # 45 -> 55 past the end
     assert s.frame.tolist() == [10, 30, 40]
     assert s.flow_frame.tolist() == [20, 40, 50]
-    assert counts["frames_outside_trajectory"] == 3
+    assert counts["frames_outside_trajectory"] == 2 and counts["frames_without_flow_target"] == 1
     assert (s.t_ns >= span[0]).all() and (s.flow_t_ns <= span[1]).all()
 
 
@@ -103,7 +105,7 @@ def test_every_frame_rule_takes_every_frame_in_time_order_whatever_the_input_ord
     assert s.flow_frame.tolist() == list(range(3, 30))
     assert s.lidar_pos.tolist() == [int(x) for x in nearest_index(scan_t, t[:27])]
     assert s.lidar_pos[4] == 0 and s.lidar_pos[6] == 1 and s.lidar_pos[26] == 3
-    assert counts == {"frames_outside_trajectory": 3}
+    assert counts == {"frames_without_flow_target": 3, "frames_outside_trajectory": 0}
 
 
 def test_window_positions_bounds_by_index_and_by_travel_and_keeps_the_center() -> None:
@@ -118,10 +120,6 @@ def test_window_positions_bounds_by_index_and_by_travel_and_keeps_the_center() -
     assert window_positions(5, 0, 10, body, body[5], 100.0).tolist() == [5]
 
 
-@pytest.mark.xfail(strict=True, raises=IndexError,
-                   reason="nearest_index indexes sorted_t[j - 1] with j clipped to [1, -1] when there are no frames: "
-                   "an empty synced frame table crashes choose_samples before stage.run's 'no frame can be "
-                   "labelled' OctoError (the every_frame rule copes)")
 def test_no_frames_gives_no_samples_under_the_lidar_rule() -> None:
     """A camera without synced frames yields no samples (the stage then stops with its own clear error)."""
     none = np.zeros(0, np.int64)
