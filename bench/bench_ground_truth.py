@@ -9,8 +9,8 @@ Each row is one `octo ground-truth` process (`--method ours` / `--method referen
 - `full`: the `full` preset (64x2048 LiDAR, 1920x1456 left RGB, two 640x480 event cameras) with
   `--no-camera-pixels` (frame timing topics kept, no video / CD events / depth truth) for `--full-s` seconds
   (15 by default, as mini: at 12 s clock_sync finds only 9 coded PPS pulses per sensor, fewer than its
-  min_pulses 10, and leaves the LiDAR unsynced, so odometry stops), then decode, clock-sync, odometry `--refine-passes 0` (this
-  bench measures ground truth, not odometry);
+  min_pulses 10, and leaves the LiDAR unsynced, so odometry stops), then decode, clock-sync, odometry
+  `--refine-passes 0` (this bench measures ground truth, not odometry);
 - `mini long` (unless `--skip-long`): the mini preset with `--no-camera-pixels` for `--long-s` seconds (30 by
   default), `ours` only: the same resolutions as `mini` on twice the scans, to check that peak memory is bounded by
   the scan window rather than by the sequence length.

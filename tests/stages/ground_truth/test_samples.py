@@ -4,7 +4,6 @@ the nearest-index rule and the accumulation window's travel bound, on hand-made 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from stages.ground_truth.samples import choose_samples, nearest_index, window_positions
 

@@ -28,8 +28,12 @@ def test_one_sample_per_scan_at_the_nearest_left_frame(gt_seed11_run: Path, odo_
     table = frames_table(gt_seed11_run, "cam0").to_pydict()
     manifest = json.loads((gt_seed11_run / "_manifest.json").read_text())
     counts = manifest["streams"]["samples"].get("counts", {})
-    assert len(table["frame"]) + sum(counts.values()) >= scan_t.size - 1
-    assert len(table["frame"]) >= 0.9 * scan_t.size
+    all_frame_t = np.asarray(frames["t_ns"])
+    paired = np.min(np.abs(scan_t[:, None] - all_frame_t[None, :]), axis=1) <= 50_000_000
+    assert counts["scans_without_frame"] == int((~paired).sum())  # scans before the cameras start
+    assert len(table["frame"]) == int(paired.sum()) - counts["scans_sharing_a_frame"] - \
+        counts["frames_outside_trajectory"] - counts["frames_without_flow_target"]
+    assert len(table["frame"]) >= 100
     t = np.asarray(table["t_ns"])
     assert np.all(np.diff(t) > 0)
     assert all(frame_t[f] == ti for f, ti in zip(table["frame"], table["t_ns"], strict=True))
