@@ -37,8 +37,11 @@ def test_one_sample_per_scan_at_the_nearest_left_frame(gt_seed11_run: Path, odo_
     t = np.asarray(table["t_ns"])
     assert np.all(np.diff(t) > 0)
     assert all(frame_t[f] == ti for f, ti in zip(table["frame"], table["t_ns"], strict=True))
-    gap_to_scan = np.min(np.abs(t[:, None] - scan_t[None, :]), axis=1)
-    assert gap_to_scan.max() <= 5_000_000  # 100 Hz frames: the nearest one is within half a period
+    scan_of = scan_t[np.argmin(np.abs(t[:, None] - scan_t[None, :]), axis=1)]
+    gap_to_scan = np.abs(t - scan_of)
+    nearest_gap = np.min(np.abs(scan_of[:, None] - all_frame_t[None, :]), axis=1)
+    assert np.array_equal(gap_to_scan, nearest_gap)  # each sample is its scan's nearest frame
+    assert np.median(gap_to_scan) <= 5_000_000  # 100 Hz frames: within half a period (but at the cameras' start)
 
 
 def test_shards_hold_many_frames_and_the_table_points_into_them(gt_seed11_run: Path) -> None:
