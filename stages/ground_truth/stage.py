@@ -93,6 +93,24 @@ class GroundTruthJob:
     frame: np.ndarray
     frame_t_ns: np.ndarray
     body_positions_m: np.ndarray
+    frame_source: str
+
+
+def frame_times(synced: Path, rgb: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """The left RGB camera's frames and mid-exposure main times: (frame (F,) int64, t_ns (F,) int64, the synced
+    table they come from). From `<rgb>/frames` (the video's frames); a recording without the video topic but with
+    the FLIR metadata (one message per frame, e.g. `octo simulate --no-camera-pixels`) takes `<rgb>/meta`, frame =
+    its row (the caller warns: those indices are not video frame numbers)."""
+    tables = synced_api.synced_tables(synced)
+    if f"{rgb}/frames" in tables:
+        t = synced_api.read_synced_table(synced, f"{rgb}/frames", ["frame", "t_ns"])
+        return (t.column("frame").to_numpy().astype(np.int64), t.column("t_ns").to_numpy().astype(np.int64),
+                f"{rgb}/frames")
+    if f"{rgb}/meta" in tables:
+        t_ns = synced_api.read_synced_table(synced, f"{rgb}/meta", ["t_ns"]).column("t_ns").to_numpy()
+        return np.arange(t_ns.size, dtype=np.int64), t_ns.astype(np.int64), f"{rgb}/meta"
+    raise OctoError(f"{synced}: no synced frame table {rgb}/frames (nor {rgb}/meta); the left RGB camera's frame "
+                    "times come from clock_sync (check its clock_report.json for the camera)")
 
 
 def open_job(p: GroundTruthParams, inputs: StageInputs) -> GroundTruthJob:
@@ -120,18 +138,13 @@ def open_job(p: GroundTruthParams, inputs: StageInputs) -> GroundTruthJob:
     if scan_ids.size < 2:
         raise OctoError(f"{odometry}: {scan_ids.size} deskewed scans; ground truth needs at least 2 (rerun "
                         "odometry with write_scans: true)")
-    table = f"{rgb_name}/frames"
-    if table not in synced_api.synced_tables(synced):
-        raise OctoError(f"{synced}: no synced frame table {table}; the left RGB camera's frame times come from "
-                        "clock_sync (check its clock_report.json for the camera)")
-    frames = synced_api.read_synced_table(synced, table, ["frame", "t_ns"])
+    frame, frame_t_ns, frame_source = frame_times(synced, rgb_name)
     geometry = odometry_api.ScanGeometry.from_sensor_info(
         decoded_api.lidar_sensor_info(Path(inputs["decoded"]), lidar))  # type: ignore[arg-type]
     traj = odometry_api.trajectory(odometry)
     return GroundTruthJob(synced, odometry, lidar, rgb, tuple(cams), _matrix(rig.sensors[lidar].body_T_sensor),
                           BeamGrid.from_directions(geometry.direction, geometry.pixel_shift_by_row, geometry.offset_m),
-                          traj, scan_ids, scan_t, frames.column("frame").to_numpy().astype(np.int64),
-                          frames.column("t_ns").to_numpy().astype(np.int64), traj.poses_at(scan_t)[:, :3, 3])
+                          traj, scan_ids, scan_t, frame, frame_t_ns, traj.poses_at(scan_t)[:, :3, 3], frame_source)
 
 
 def projection_rule(p: GroundTruthParams) -> ProjectionRule:
@@ -324,6 +337,9 @@ def run(params: GroundTruthParams, inputs: StageInputs, out: Path) -> int:
     drawn = figure_sample(samples, scorer) if p.figure else -1
     figures: list[FigureFrame] = []
     with ShardWriter(out, STAGE_NAME, to_jsonable(p), shard_inputs) as writer:
+        if job.frame_source.endswith("/meta"):
+            writer.warn(f"ground_truth: {inputs['synced']} has no {job.rgb.name}/frames (no video); frame times "
+                        f"from {job.frame_source}, frame = its row")
         shards = {cam.name: CameraShards(writer, cam, p.frames_per_chunk, p.flow_gap_frames) for cam in job.cameras}
         window = scan_window(p, job)
         for s in progress(range(len(samples)), desc="ground truth", unit="frame"):

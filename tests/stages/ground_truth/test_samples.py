@@ -3,9 +3,16 @@ the nearest-index rule and the accumulation window's travel bound, on hand-made 
 
 from __future__ import annotations
 
-import numpy as np
+from pathlib import Path
 
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from pipeline.errors import OctoError
+from pipeline.shards import ShardWriter
 from stages.ground_truth.samples import choose_samples, nearest_index, window_positions
+from stages.ground_truth.stage import frame_times
 
 MS = 1_000_000
 T0 = 1_700_000_000_000_000_000  # absolute main-clock ns: float arithmetic would lose the last digits
@@ -124,3 +131,26 @@ def test_no_frames_gives_no_samples_under_the_lidar_rule() -> None:
     none = np.zeros(0, np.int64)
     s, counts = choose_samples("lidar", none, none, T0 + np.array([0, 100]) * MS, (T0, T0 + 100 * MS), MS, 20)
     assert len(s) == 0 and counts["scans_without_frame"] == 2
+
+
+def _synced(tmp_path: Path, tables: dict[str, dict[str, list[int]]]) -> Path:
+    """A hand-written clock_sync output holding `tables` (stream -> int64 columns)."""
+    with ShardWriter(tmp_path / "synced", "clock_sync", {}) as writer:
+        for stream, cols in tables.items():
+            table = pa.table({k: pa.array(v, pa.int64()) for k, v in cols.items()})
+            writer.table(stream, table.schema).append(table)
+    return tmp_path / "synced"
+
+
+def test_frame_times_from_the_video_frames_else_the_camera_metadata(tmp_path: Path) -> None:
+    """`<rgb>/frames` when the video was decoded; without it (a recording with no image topic) `<rgb>/meta`, one row
+    per frame, numbered by row; neither is an OctoError naming the camera."""
+    both = _synced(tmp_path / "a", {"cam0/frames": {"frame": [3, 4], "t_ns": [30, 40]},
+                                   "cam0/meta": {"t_ns": [31, 41, 51]}})
+    frame, t, source = frame_times(both, "cam0")
+    assert frame.tolist() == [3, 4] and t.tolist() == [30, 40] and source == "cam0/frames"
+    meta_only = _synced(tmp_path / "b", {"cam0/meta": {"t_ns": [31, 41, 51]}})
+    frame, t, source = frame_times(meta_only, "cam0")
+    assert frame.tolist() == [0, 1, 2] and t.tolist() == [31, 41, 51] and source == "cam0/meta"
+    with pytest.raises(OctoError, match="cam1/frames"):
+        frame_times(meta_only, "cam1")
