@@ -7,7 +7,8 @@ Each row is one `octo ground-truth` process (`--method ours` / `--method referen
   holds decoded + synced + odometry, else built under `--work` (`octo simulate --preset mini`, decode, clock-sync,
   odometry);
 - `full`: the `full` preset (64x2048 LiDAR, 1920x1456 left RGB, two 640x480 event cameras) with
-  `--no-camera-pixels` (frame timing topics kept, no video / CD events / depth truth) for `--full-s` seconds
+  `--no-camera-pixels` (frame timing topics kept, no video / CD events / depth truth: the stage takes the frame
+  times from the camera metadata) for `--full-s` seconds
   (15 by default, as mini: at 12 s clock_sync finds only 9 coded PPS pulses per sensor, fewer than its
   min_pulses 10, and leaves the LiDAR unsynced, so odometry stops), then decode, clock-sync, odometry
   `--refine-passes 0` (this bench measures ground truth, not odometry);
