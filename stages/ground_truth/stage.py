@@ -219,7 +219,7 @@ def label_sample(p: GroundTruthParams, job: GroundTruthJob, window: ScanWindow, 
             mask = mask | extra
         depth = label_depth(np.where(drop, -1, pix), z, mask, cam, rule)
         depth_cm = encode_depth_cm(depth.depth_m)
-        depth_q = decode_depth_m(depth_cm)
+        depth_q = decode_depth_m(depth_cm)  # flow and scores from the depth as stored
         world_T_rect = poses[cam.name]
         flow = ego_flow(depth_q, cam.K, np.linalg.inv(body_t2 @ cam.body_T_rect) @ world_T_rect)
         out.append(SampleLabels(cam, depth_q, depth_cm, flow, mask, world_T_rect))
@@ -243,15 +243,16 @@ def reference_sample(p: GroundTruthParams, job: GroundTruthJob, window: ScanWind
         scan_T = [np.linalg.inv(P @ cam.body_T_rect) for P in poses]
         world_T_rect = ref @ cam.body_T_rect
         extra = masks.mask(cam.name, int(samples.frame[s]), (cam.height, cam.width))
-        depth = reference_depth([sc.points_world_m for sc in scans], scan_T, np.linalg.inv(world_T_rect), cam,
-                                p.voxel_m, p.voxel_min_scans, extra)
+        depth_cm = encode_depth_cm(reference_depth([sc.points_world_m for sc in scans], scan_T,
+                                                   np.linalg.inv(world_T_rect), cam, p.voxel_m, p.voxel_min_scans,
+                                                   extra))
+        depth = decode_depth_m(depth_cm)
         if pose2 is None:
             flow = np.full(depth.shape + (2,), np.nan, np.float32)
         else:
             flow = ego_flow(depth, cam.K, np.linalg.inv(pose2 @ cam.body_T_rect) @ world_T_rect)
         dyn = extra if extra is not None else np.zeros(depth.shape, bool)
-        cm = np.where(np.isfinite(depth), np.clip(np.rint(depth * 100.0), 0, 65535), 0).astype(np.uint16)
-        out.append(SampleLabels(cam, depth, cm, flow, dyn, world_T_rect))
+        out.append(SampleLabels(cam, depth, depth_cm, flow, dyn, world_T_rect))
     return out, (r2 if r2 < n else -1), int(pos.size)
 
 
