@@ -103,6 +103,30 @@ stages:
       outs:
         - data/${item}/events
 
+  windows:
+    foreach: ${sequences}
+    do:
+      cmd: octo windows data/${item} --params params.yaml
+      deps:
+        - data/${item}/odometry
+        - data/${item}/synced
+        - data/${item}/decoded
+        - data/${item}/events
+        - data/${item}/ground_truth
+        - data/${item}/raw
+        - stages/windows
+        - stages/odometry
+        - stages/clock_sync
+        - stages/decode
+        - stages/events
+        - stages/ground_truth
+        - schemas
+        - pipeline
+      params:
+        - windows
+      outs:
+        - data/${item}/windows
+
   report:
     foreach: ${sequences}
     do:
@@ -114,6 +138,7 @@ stages:
         - data/${item}/odometry
         - data/${item}/ground_truth
         - data/${item}/events
+        - data/${item}/windows
         - stages/report
         - schemas
         - pipeline

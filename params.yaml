@@ -68,6 +68,21 @@ events:
   readout: lidar
   qa_figures: true
 
+# Windows (stages/windows/params.py: WindowsParams; the paper's sample definition): 8 LiDAR scans 0.2 s apart
+# (1.4 s), the left RGB frame and event readout paired with each, 1.6 s of IMU at 400 Hz; training windows every
+# 0.4 s, val/test windows without overlap; 3 s time blocks cycling train, train, val, test.
+windows:
+  frames: 8
+  frame_spacing_s: 0.2
+  imu_window_s: 1.6
+  train_stride_s: 0.4
+  eval_stride_s: 1.4
+  min_speed_mps: 1.0
+  split_block_s: 3.0
+  split_cycle: [train, train, val, test]
+  image_px: 192
+  lidar_fov_deg: 90.0
+
 # Report (stages/report/params.py: ReportParams): one HTML page per sequence, data/<name>/report/report.html.
 report:
   embed_max_mb: 20.0

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.config import from_mapping, read_yaml
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, OctoError
 from schemas.rig import Rig
 
 
@@ -38,3 +38,21 @@ def load_rig(directory: str | Path) -> RigBundle:
         if len(sensor.body_T_sensor) != 16:
             raise ConfigError(f"{path}: sensors.{name}.body_T_sensor must have 16 numbers (row-major 4x4)")
     return RigBundle(directory, rig)
+
+
+def pick_sensor(rig: Rig, kind: str, name: str, key: str, role: str | None = None) -> str:
+    """The rig sensor a stage uses: `name` when given (a ConfigError unless it is a `kind` sensor), else the one
+    of `kind` with `role`, else the only one of `kind`; otherwise an OctoError saying which key to set.
+
+    key: the params key that names it (e.g. `ground_truth.rgb_camera`), quoted in the errors."""
+    found = sorted(n for n, s in rig.sensors.items() if s.kind == kind)
+    if name:
+        if name not in found:
+            raise ConfigError(f"params.yaml: {key}={name!r} is not a {kind} of the rig ({found})")
+        return name
+    with_role = [n for n in found if role is not None and rig.sensors[n].role == role]
+    if with_role:
+        return with_role[0]
+    if len(found) != 1:
+        raise OctoError(f"the rig has {len(found)} {kind} sensors {found} and none with role {role!r}; set {key}")
+    return found[0]

@@ -33,7 +33,7 @@ from pipeline.camera_geometry import RectifiedCamera, rectified_cameras
 from pipeline.config import to_jsonable
 from pipeline.errors import ConfigError, OctoError
 from pipeline.progress import progress
-from pipeline.rig_bundle import load_rig
+from pipeline.rig_bundle import load_rig, pick_sensor
 from pipeline.shards import ShardWriter
 from pipeline.stage_contract import StageInputs
 from stages.clock_sync import api as synced_api
@@ -58,22 +58,6 @@ SAMPLES_STREAM = "samples"
 
 def _matrix(values: Any) -> np.ndarray:
     return np.asarray(values, np.float64).reshape(4, 4)
-
-
-def _pick(rig: Any, kind: str, name: str, key: str, role: str | None = None) -> str:
-    if name:
-        if name not in rig.sensors or rig.sensors[name].kind != kind:
-            raise ConfigError(f"params.yaml: ground_truth.{key}={name!r} is not a {kind} of the rig "
-                              f"({sorted(n for n, s in rig.sensors.items() if s.kind == kind)})")
-        return name
-    found = sorted(n for n, s in rig.sensors.items() if s.kind == kind)
-    with_role = [n for n in found if role is not None and rig.sensors[n].role == role]
-    if with_role:
-        return with_role[0]
-    if len(found) != 1:
-        raise OctoError(f"the rig has {len(found)} {kind} sensors {found} and none with role {role!r}; "
-                        f"set ground_truth.{key}")
-    return found[0]
 
 
 @dataclass(frozen=True)
@@ -121,8 +105,8 @@ def open_job(p: GroundTruthParams, inputs: StageInputs) -> GroundTruthJob:
     rig_dir = Path(inputs["rig"])  # type: ignore[arg-type]
     rig = load_rig(rig_dir).rig
     rig_file = str(rig_dir / "rig.yaml")
-    lidar = _pick(rig, "ouster_lidar", p.lidar, "lidar")
-    rgb_name = _pick(rig, "flir_camera", p.rgb_camera, "rgb_camera", "left")
+    lidar = pick_sensor(rig, "ouster_lidar", p.lidar, "ground_truth.lidar")
+    rgb_name = pick_sensor(rig, "flir_camera", p.rgb_camera, "ground_truth.rgb_camera", "left")
     need = "the ground-truth stage projects depth into it"
     rgb = rectified_cameras(rig, rig_file, "flir_camera", [rgb_name], p.rectify, need)[rgb_name]
     cams = [rgb]
