@@ -146,3 +146,19 @@ stages:
         - report
       outs:
         - data/${item}/report
+
+  train_tokenizer:
+    foreach: ${train_tokenizer.modalities}
+    do:
+      cmd: octo train-tokenizer data --modality ${item} --params params.yaml
+      deps:
+        - data/mini/windows
+        - stages/train_tokenizer
+        - models
+        - stages/windows
+        - schemas
+        - pipeline
+      params:
+        - train_tokenizer
+      outs:
+        - data/tokenizers/${item}

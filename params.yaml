@@ -3,7 +3,7 @@
 # every tunable is listed, with its unit and meaning, in the stage's params module.
 
 # Sequences the per-sequence stages run over (data/<name>/raw holds each recording: bag/ + rig/).
-sequences:
+sequences: &sequences
   - mini
 
 # Simulated sequences (stages/simulate/params.py: SimulateParams): `octo simulate` writes data/<name>/raw.
@@ -86,3 +86,15 @@ windows:
 # Report (stages/report/params.py: ReportParams): one HTML page per sequence, data/<name>/report/report.html.
 report:
   embed_max_mb: 20.0
+
+# Tokenizer training (stages/train_tokenizer/params.py: TrainTokenizerParams; architectures in models/presets.py):
+# one FSQ tokenizer per modality on the windows of `sequences` (the same list as above), scored on the held-out
+# (val, test) windows. `tiny` trains on 2 CPU cores in about a minute per modality; `paper` is the paper's table
+# (run it with torchrun on GPUs).
+train_tokenizer:
+  modalities: [rgb, events, lidar, imu]
+  sequences: *sequences
+  preset: tiny
+  steps: 300
+  num_workers: 0
+  checkpoint_every: 100

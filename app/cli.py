@@ -5,7 +5,9 @@ Every stage command has the same shape (`pipeline.stage_contract`):
     octo <stage> [SEQUENCE_DIR] [--<input> PATH ...] [--<param> VALUE ...] [--params params.yaml] [--out DIR]
 
 `SEQUENCE_DIR` (per-sequence stages) fills every input from the DVC layout (`SEQUENCE_DIR/<source>/<subpath>`)
-and `--out` with `SEQUENCE_DIR/<output>`; explicit options win. Parameters: the dataclass defaults, then the
+and `--out` with `SEQUENCE_DIR/<output>`; explicit options win. Per-modality stages over all sequences
+(`foreach: modalities`, e.g. `octo train-tokenizer data --modality rgb`) take `DATA_DIR` instead: their input is
+that folder and `--out` defaults to `DATA_DIR/<output>/<modality>`. Parameters: the dataclass defaults, then the
 stage's section of `--params` (strictly: unknown keys are errors), then the options given on the command line.
 
 Project errors (`OctoError`) are printed as one clear message and exit with status 2, never a traceback.
@@ -76,7 +78,7 @@ def _stage_command(stage: Stage) -> click.Command:
     """The click command of a stage, built from its declaration."""
     hints = get_type_hints(stage.params_type)
     options: list[click.Parameter] = []
-    if stage.foreach == "sequences":
+    if stage.foreach in ("sequences", "modalities"):
         options.append(click.Argument(["sequence_dir"], required=False, type=click.Path(path_type=Path)))
     input_names = [i.name for i in stage.inputs]
     for spec in stage.inputs:
@@ -97,14 +99,20 @@ def _stage_command(stage: Stage) -> click.Command:
 
     def callback(**kwargs: Any) -> None:
         sequence_dir: Path | None = kwargs.get("sequence_dir")
-        inputs = stage.sequence_inputs(sequence_dir) if sequence_dir is not None else {}
+        across = stage.foreach == "modalities"
+        inputs: dict[str, Path | None] = {}
+        if sequence_dir is not None:
+            inputs = {i.name: sequence_dir for i in stage.inputs} if across else stage.sequence_inputs(sequence_dir)
         inputs |= {n: kwargs[n] for n in input_names if kwargs[n] is not None}
         inputs = {i.name: inputs.get(i.name) for i in stage.inputs}
-        out = kwargs["out"] or (sequence_dir / stage.output if sequence_dir is not None else None)
-        if out is None:
-            raise click.UsageError(f"octo {stage.command}: give --out DIR (or a SEQUENCE_DIR)")
         overrides = {n: kwargs[n] for n in param_fields}
         params = stage.load_params(kwargs["params_path"], overrides, kwargs["params_section"])
+        out = kwargs["out"]
+        if out is None and sequence_dir is not None:
+            out = sequence_dir / stage.output / params.modality if across else sequence_dir / stage.output
+        if out is None:
+            where = "DATA_DIR" if across else "SEQUENCE_DIR"
+            raise click.UsageError(f"octo {stage.command}: give --out DIR (or a {where})")
         stage.check_inputs(inputs)
         status = stage.run(params, inputs, Path(out))
         click.echo(f"octo {stage.command}: wrote {out}" + (f" (exit {status})" if status else ""))

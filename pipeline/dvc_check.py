@@ -7,7 +7,10 @@ dependencies, params and outputs are the ones the declaration implies:
   `data/${item}/<source>` for each source plus the stage's package, `schemas` and `pipeline` (and its
   `code_deps`), params `[<name>]`, outs `[data/${item}/<output>]`;
 - simulated-sequence stages (`foreach: ${simulate}`): `octo <command> --params params.yaml --params-section
-  <name>.${key} --out data/${key}/<output>`, params `[<name>.${key}]`, outs `[data/${key}/<output>]`.
+  <name>.${key} --out data/${key}/<output>`, params `[<name>.${key}]`, outs `[data/${key}/<output>]`;
+- per-modality stages over all sequences (`foreach: ${<name>.modalities}`): `octo <command> data --modality
+  ${item} --params params.yaml`, deps `data/<sequence>/<source>` for each sequence of the section's `sequences`
+  (listed: DVC cannot loop inside a stage) plus the code, params `[<name>]`, outs `[data/<output>/${item}]`.
 
 dvc.yaml may hold no stage the registry does not know, and params.yaml must hold every stage's section in a
 form its params dataclass accepts. `drift(...)` returns one line per difference (empty: in sync).
@@ -24,9 +27,22 @@ from pipeline.errors import ConfigError
 from pipeline.stage_contract import Stage
 
 
-def expected_dvc_stage(stage: Stage) -> dict[str, Any]:
-    """The dvc.yaml entry `stage` implies (see the module docstring)."""
+def expected_dvc_stage(stage: Stage, params_doc: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The dvc.yaml entry `stage` implies (see the module docstring); `params_doc` (params.yaml) is needed by
+    per-modality stages, whose dependencies list the sequences of their section."""
     code = [f"stages/{stage.name}", *stage.code_deps, "schemas", "pipeline"]
+    if stage.foreach == "modalities":
+        section = (params_doc or {}).get(stage.name) or {}
+        sequences = list(section.get("sequences") or [])
+        return {
+            "foreach": f"${{{stage.name}.modalities}}",
+            "do": {
+                "cmd": f"octo {stage.command} data --modality ${{item}} --params params.yaml",
+                "deps": [f"data/{q}/{s}" for q in sequences for s in stage.sources] + code,
+                "params": [stage.name],
+                "outs": [f"data/{stage.output}/${{item}}"],
+            },
+        }
     if stage.foreach == "simulate":
         return {
             "foreach": "${simulate}",
@@ -78,7 +94,7 @@ def drift(stages: Iterable[Stage], dvc_yaml: Path, params_yaml: Path) -> list[st
         if stage.name not in dvc_stages:
             problems.append(f"{dvc_yaml}: no stage {stage.name!r} (the registry has it)")
             continue
-        want, have = expected_dvc_stage(stage), dvc_stages[stage.name]
+        want, have = expected_dvc_stage(stage, params_doc), dvc_stages[stage.name]
         if have.get("foreach") != want["foreach"]:
             problems.append(f"{dvc_yaml}: {stage.name}.foreach is {have.get('foreach')!r}, want {want['foreach']!r}")
         body = have.get("do") or {}

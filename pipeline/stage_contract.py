@@ -9,7 +9,12 @@ A stage is a package under `stages/` whose `__init__.py` holds one `Stage`:
 - `inputs`: where each input lies in a sequence directory (`data/<sequence>/<source>/<subpath>`) and which
   stage writes it (`source` is the upstream stage's `output`; `raw` is the recording, simulated or copied);
 - `output`: the directory it writes in a sequence directory (`decoded`, `synced`, ...);
-- `run(params, inputs, out) -> exit code`, imported lazily (`lazy_run`), so that the CLI starts fast.
+- `run(params, inputs, out) -> exit code`, imported lazily (`lazy_run`), so that the CLI starts fast;
+- `foreach`: what DVC runs it over: `sequences` (once per sequence of params.yaml, the default), `simulate` (once
+  per simulated sequence), or `modalities`: once per entry of its params' `modalities`, over the outputs of all
+  the sequences of its params' `sequences` (e.g. one tokenizer per modality from every sequence's windows). Such
+  a stage's params have `sequences`, `modalities` and `modality` fields; its one input is the data folder that
+  holds `<sequence>/<source>` for each sequence; its output is `data/<output>/<modality>`.
 
 The CLI commands (`app.cli`), `octo batch`'s choices (`app.batch`) and the `dvc.yaml` drift check
 (`pipeline.dvc_check`) are all derived from these declarations.
@@ -29,7 +34,7 @@ from pipeline.errors import ConfigError
 
 StageInputs = Mapping[str, Path | None]
 RunFn = Callable[[Any, StageInputs, Path], int]
-Foreach = Literal["sequences", "simulate"]
+Foreach = Literal["sequences", "simulate", "modalities"]
 
 
 @dataclass(frozen=True)

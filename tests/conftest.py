@@ -123,6 +123,55 @@ def odo_default_run(odo_seed11_run: Path, odo_seed11_synced: tuple[Path, Path],
 
 
 
+GT_EVAL_FRAMES = 40  # scored frames, evenly spread over the 15 s (the reference method labels only these)
+
+
+@pytest.fixture(scope="session")
+def gt_seed11_run(odo_seed11_run: Path, odo_seed11_synced: tuple[Path, Path], odo_default_run: Path,
+                  tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ground-truth output (default params, `GT_EVAL_FRAMES` scored frames) of the seed-11 mini sequence."""
+    from dataclasses import replace
+
+    from stages.ground_truth.params import GroundTruthParams
+    from stages.ground_truth.stage import run
+
+    decoded, synced = odo_seed11_synced
+    out = tmp_path_factory.mktemp("gt_seed11") / "ground_truth"
+    inputs = {"odometry": odo_default_run, "synced": synced, "decoded": decoded, "rig": odo_seed11_run / "rig",
+              "truth": odo_seed11_run / "truth"}
+    assert run(replace(GroundTruthParams(), max_eval_frames=GT_EVAL_FRAMES), inputs, out) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def events_seed11_run(odo_seed11_run: Path, odo_seed11_synced: tuple[Path, Path],
+                      tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The events output (default params) of the seed-11 mini sequence."""
+    from stages.events.params import EventsParams
+    from stages.events.stage import run
+
+    decoded, synced = odo_seed11_synced
+    out = tmp_path_factory.mktemp("events_seed11") / "events"
+    inputs = {"decoded": decoded, "synced": synced, "rig": odo_seed11_run / "rig", "truth": odo_seed11_run / "truth"}
+    assert run(EventsParams(), inputs, out) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def windows_seed11_run(odo_seed11_run: Path, odo_seed11_synced: tuple[Path, Path], odo_default_run: Path,
+                       events_seed11_run: Path, gt_seed11_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The windows output (default params) of the seed-11 mini sequence: the tokenizers' training data."""
+    from stages.windows.params import WindowsParams
+    from stages.windows.stage import run
+
+    decoded, synced = odo_seed11_synced
+    out = tmp_path_factory.mktemp("windows_seed11") / "seed11" / "windows"
+    inputs = {"odometry": odo_default_run, "synced": synced, "decoded": decoded, "events": events_seed11_run,
+              "ground_truth": gt_seed11_run, "rig": odo_seed11_run / "rig"}
+    assert run(WindowsParams(), inputs, out) == 0
+    return out
+
+
 def _needs_recording(item: pytest.Item) -> bool:
     """True when the test uses a simulated recording: a fixture whose name ends in `_run`, or one built on one
     (decoded/synced variants; pytest's fixture closure lists every fixture a test depends on)."""

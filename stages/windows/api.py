@@ -166,6 +166,14 @@ class FrameDataset(Dataset[tuple[torch.Tensor, dict[str, Any]]]):
     def __len__(self) -> int:
         return len(self.items)
 
+    def previous(self, i: int) -> torch.Tensor | None:
+        """The model input of item i's window one slot earlier (0.2 s before), None for slot 0 and for IMU."""
+        output, shard, index, slot, _, _ = self.items[i]
+        if slot <= 0:
+            return None
+        stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality])
+        return model_input(self.modality, stored[slot - 1])
+
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, Any]]:
         output, shard, index, slot, sequence, window = self.items[i]
         stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality])
