@@ -3,11 +3,11 @@ params' sequences, score it on their held-out windows, write the checkpoint.
 
 Data: `FrameDataset` (`stages.windows.api`) over `<data>/<sequence>/windows` of every listed sequence: the
 distinct frames of the training split (IMU: windows), resized to the preset's input (`trainer.fit_input`); the
-IMU standardised with the training split's statistics (stored in the checkpoint). Training: `trainer.train`
-(resumable: the checkpoint of an interrupted run lies in `<out>.resume/` beside the output until the run
-completes). Scoring: `evaluate.evaluate` on the `eval_splits` windows.
+events and IMU scaled with the training split's statistics (`input_statistics`, stored in the checkpoint).
+Training: `trainer.train` (resumable: the checkpoint of an interrupted run lies in `<out>.resume/` beside the
+output until the run completes). Scoring: `evaluate.evaluate` on the `eval_splits` windows.
 
-Output: `model/tokenizer.pt` (EMA weights, the preset's config, the IMU statistics, the data manifests' hashes,
+Output: `model/tokenizer.pt` (EMA weights, the preset's config, the input statistics, the data manifests' hashes,
 the metrics), `metrics/metrics.json`, a QA figure of held-out reconstructions; the manifest's `qa.accuracy` holds
 the held-out loss against the baselines and the codebook usage; its inputs are the windows outputs (hashed).
 
@@ -35,7 +35,7 @@ from stages.train_tokenizer.evaluate import evaluate
 from stages.train_tokenizer.params import TrainTokenizerParams, check_params
 from stages.train_tokenizer.qa_figure import write_reconstructions
 from stages.train_tokenizer.trainer import Run, train
-from stages.windows.api import FrameDataset, imu_statistics
+from stages.windows.api import FrameDataset, input_statistics
 
 STAGE_NAME = "train_tokenizer"
 
@@ -65,9 +65,9 @@ def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
     config = preset(p.modality, p.preset)  # type: ignore[arg-type]
     if p.batch_size:
         config = replace(config, batch_size=p.batch_size)
-    imu_stats = imu_statistics(dirs) if p.modality == "imu" else None
-    train_data = FrameDataset(dirs, "train", p.modality, imu_stats)  # type: ignore[arg-type]
-    held_out = FrameDataset(dirs, list(p.eval_splits), p.modality, imu_stats)  # type: ignore[arg-type]
+    stats = input_statistics(dirs, p.modality)  # type: ignore[arg-type]
+    train_data = FrameDataset(dirs, "train", p.modality, stats)  # type: ignore[arg-type]
+    held_out = FrameDataset(dirs, list(p.eval_splits), p.modality, stats)  # type: ignore[arg-type]
     if len(held_out) == 0:
         raise OctoError(f"train_tokenizer: no {list(p.eval_splits)} windows in {[str(d) for d in dirs]}; check "
                         "windows.split_cycle")
@@ -79,8 +79,8 @@ def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
     model = build_tokenizer(config)
     resume_dir = out.with_name(f".{out.name}.resume")
     result = train(model, train_data, run_spec, device, resume_dir)
-    if torch.distributed.is_initialized() and torch.distributed.get_rank() != 0:
-        return 0
+    if result.rank != 0:
+        return 0  # rank 0 scores and writes
     metrics = evaluate(result.model, config, held_out, train_data, device, config.batch_size)
     n_params = sum(t.numel() for t in result.model.parameters())
     metrics.update(steps=result.step, resumed_from_step=result.resumed_from, train_frames=len(train_data),
@@ -90,8 +90,8 @@ def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
     with ShardWriter(out, STAGE_NAME, to_jsonable(p), {str(d): d for d in dirs}) as writer:
         checkpoint: dict[str, Any] = {"state_dict": result.model.state_dict(), "config": asdict(config),
                                       "preset": p.preset, "data": hashes, "metrics": metrics,
-                                      "imu_mean": None if imu_stats is None else imu_stats[0].tolist(),
-                                      "imu_std": None if imu_stats is None else imu_stats[1].tolist()}
+                                      "input_mean": None if stats is None else stats[0].tolist(),
+                                      "input_std": None if stats is None else stats[1].tolist()}
         torch.save(checkpoint, writer.add_file("model", "tokenizer.pt", kind="torch"))
         writer.add_file("metrics", "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
         writer.set_info("model", modality=p.modality, preset=p.preset, config=asdict(config), parameters=n_params)

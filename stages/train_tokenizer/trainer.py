@@ -72,13 +72,14 @@ class Run:
 @dataclass
 class TrainResult:
     """A finished (or stopped) run: the model with EMA weights copied in, the step reached, the per-step loss,
-    the wall time (s) of the steps taken here and whether it resumed."""
+    the wall time (s) of the steps taken here, the step it resumed from, and this process's DDP rank (0 alone)."""
 
     model: nn.Module
     step: int
     losses: list[float]
     seconds: float
     resumed_from: int
+    rank: int = 0
 
 
 def _rank() -> int:
@@ -176,6 +177,9 @@ def train(model: nn.Module, data: FrameDataset, run: Run, device: torch.device, 
                                "schedulers": [s.state_dict() for s in schedulers]})
     del batches
     seconds = time.perf_counter() - t0
+    rank = _rank()
+    if distributed:
+        dist.destroy_process_group()
     ema.copy_to(model)
     model.eval()
-    return TrainResult(model, step, losses, seconds, resumed_from)
+    return TrainResult(model, step, losses, seconds, resumed_from, rank)

@@ -8,9 +8,11 @@
 Arrays are memory-mapped .npy files (one per shard and array), opened lazily in each worker process: an item
 reads only its own window's bytes, so memory stays bounded whatever the number of sequences and workers.
 
-Model inputs (`model_input`): RGB uint8 -> float32 in [-1, 1]; events the filter-bank values as float32; LiDAR
-range (H, Wc) -> 2 channels (log range in m, 0 where there is no return; validity 0/1); IMU (T, 6) -> (6, T)
-standardised with the training split's per-channel mean and standard deviation (`imu_statistics`).
+Model inputs (`model_input`): RGB uint8 -> float32 in [-1, 1]; events the filter-bank values divided by the
+training split's per-channel RMS (no offset: 0 stays "no activity"; the bank's values are sparse and about 0.05
+RMS, so unscaled they would reach the tokenizer 10x weaker than the other modalities); LiDAR range (H, Wc) -> 2
+channels (log range in m, 0 where there is no return; validity 0/1); IMU (T, 6) -> (6, T) standardised with the
+training split's per-channel mean and standard deviation. `input_statistics` computes both scalings.
 `FrameDataset` gives each distinct frame of a split once: windows overlap (training windows share 5 of their
 8 frames), so frames are keyed by (sequence, slot time) and repeats are dropped; IMU items are whole windows.
 """
@@ -30,7 +32,7 @@ from pipeline.errors import OctoError
 from pipeline.shards import ShardSet, open_shards
 from stages.windows.layout import ARRAYS, GEOMETRY_STREAM, SAMPLES_STREAM, STAGE_NAME, WINDOWS_TABLE, shard_dir
 
-__all__ = ["FRAME_ARRAY", "FrameDataset", "Modality", "WindowDataset", "geometry", "imu_statistics", "model_input",
+__all__ = ["FRAME_ARRAY", "FrameDataset", "Modality", "WindowDataset", "geometry", "input_statistics", "model_input",
            "open_windows", "windows_table"]
 
 Windows = str | Path | ShardSet
@@ -85,29 +87,53 @@ def _open_all(windows: Sequence[Windows]) -> list[ShardSet]:
     return [open_windows(w) for w in windows]
 
 
-def model_input(modality: Modality, array: np.ndarray, imu_mean: np.ndarray | None = None,
-                imu_std: np.ndarray | None = None) -> torch.Tensor:
-    """One stored frame (or IMU window) -> the tokenizer's float32 input (module docstring)."""
+Stats = tuple[np.ndarray, np.ndarray]
+SCALED: tuple[Modality, ...] = ("events", "imu")
+
+
+def model_input(modality: Modality, array: np.ndarray, stats: Stats | None = None) -> torch.Tensor:
+    """One stored frame (or IMU window) -> the tokenizer's float32 input (module docstring); `stats` (mean, std)
+    per channel, from `input_statistics`, for events and IMU."""
     if modality == "rgb":
         return torch.from_numpy(array.astype(np.float32) / 127.5 - 1.0)
+    if modality in SCALED and stats is None:
+        raise ValueError(f"{modality} inputs need the training split's statistics (input_statistics)")
     if modality == "events":
-        return torch.from_numpy(array.astype(np.float32))
+        assert stats is not None
+        return torch.from_numpy(array.astype(np.float32) / stats[1].astype(np.float32)[:, None, None])
     if modality == "lidar":
         valid = array > 0
         log_range = np.where(valid, np.log(np.where(valid, array, 1.0)), 0.0)
         return torch.from_numpy(np.stack([log_range, valid]).astype(np.float32))
-    if imu_mean is None or imu_std is None:
-        raise ValueError("IMU inputs need the training split's imu_mean and imu_std (imu_statistics)")
-    return torch.from_numpy(((array - imu_mean) / imu_std).T.astype(np.float32).copy())
+    assert stats is not None
+    return torch.from_numpy(((array - stats[0]) / stats[1]).T.astype(np.float32).copy())
 
 
-def imu_statistics(windows: Sequence[Windows], split: str = "train") -> tuple[np.ndarray, np.ndarray]:
-    """Per-channel mean and standard deviation (6,) float64 of the IMU windows of `split` (std floored at 1e-6)."""
-    ds = WindowDataset(windows, split, arrays=("imu",))
+def input_statistics(windows: Sequence[Windows], modality: Modality, split: str = "train") -> Stats | None:
+    """The (mean, std) per channel a modality's inputs are scaled with, from the windows of `split`: IMU mean and
+    standard deviation (6,) over every sample; events zero and the RMS (C,) over every pixel of the distinct
+    frames; None for RGB and LiDAR (fixed scalings). Each std is floored at 1e-6."""
+    if modality not in SCALED:
+        return None
+    ds = WindowDataset(windows, split, arrays=(FRAME_ARRAY[modality],))
     if len(ds) == 0:
         raise OctoError(f"no {split} windows in {[str(o.directory) for o in ds.arrays.outputs]}")
-    imu = np.concatenate([ds[i]["imu"].numpy() for i in range(len(ds))])
-    return imu.mean(axis=0), np.maximum(imu.std(axis=0), 1e-6)
+    if modality == "imu":
+        imu = np.concatenate([ds[i]["imu"].numpy() for i in range(len(ds))]).astype(np.float64)
+        return imu.mean(axis=0), np.maximum(imu.std(axis=0), 1e-6)
+    sq, n, seen = None, 0, set()
+    for i in range(len(ds)):
+        row = ds.rows[i]
+        for slot, t_ns in enumerate(row["slot_t_ns"]):
+            if (row["sequence"], t_ns) in seen:
+                continue
+            seen.add((row["sequence"], t_ns))
+            frame = ds[i]["events"][slot].numpy().astype(np.float64)
+            sq = (frame ** 2).sum(axis=(1, 2)) if sq is None else sq + (frame ** 2).sum(axis=(1, 2))
+            n += frame.shape[1] * frame.shape[2]
+    assert sq is not None
+    rms = np.maximum(np.sqrt(sq / n), 1e-6)
+    return np.zeros_like(rms), rms
 
 
 class WindowDataset(Dataset[dict[str, Any]]):
@@ -142,15 +168,15 @@ class FrameDataset(Dataset[tuple[torch.Tensor, dict[str, Any]]]):
     `sequence`, `window`, `slot` (-1 for IMU), `t_ns` (slot time; IMU: the first grid time))."""
 
     def __init__(self, windows: Sequence[Windows], splits: str | Sequence[str], modality: Modality,
-                 imu_stats: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 stats: Stats | None = None) -> None:
         if modality not in FRAME_ARRAY:
             raise ValueError(f"unknown modality {modality!r}; known: {sorted(FRAME_ARRAY)}")
         outputs = _open_all(windows)
         self.arrays = _Arrays(outputs)
         self.modality: Modality = modality
-        self.imu_stats = imu_stats
-        if modality == "imu" and imu_stats is None:
-            raise ValueError("FrameDataset('imu') needs imu_stats (imu_statistics on the training split)")
+        self.stats = stats
+        if modality in SCALED and stats is None:
+            raise ValueError(f"FrameDataset({modality!r}) needs stats (input_statistics on the training split)")
         seen: set[tuple[str, int]] = set()
         self.items: list[tuple[int, int, int, int, str, int]] = []  # output, shard, index, slot, sequence, window
         self.times: list[int] = []
@@ -172,12 +198,11 @@ class FrameDataset(Dataset[tuple[torch.Tensor, dict[str, Any]]]):
         if slot <= 0:
             return None
         stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality])
-        return model_input(self.modality, stored[slot - 1])
+        return model_input(self.modality, stored[slot - 1], self.stats)
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, Any]]:
         output, shard, index, slot, sequence, window = self.items[i]
         stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality])
         array = stored if slot < 0 else stored[slot]
-        mean, std = self.imu_stats if self.imu_stats is not None else (None, None)
-        x = model_input(self.modality, array, mean, std)
+        x = model_input(self.modality, array, self.stats)
         return x, {"sequence": sequence, "window": window, "slot": slot, "t_ns": self.times[i]}

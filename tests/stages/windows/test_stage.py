@@ -12,7 +12,7 @@ import torch
 from stages.odometry import api as odometry_api
 from stages.odometry.evaluate import truth_trajectory
 from stages.simulate.api import open_truth, truth_table
-from stages.windows.api import FrameDataset, WindowDataset, geometry, imu_statistics, open_windows, windows_table
+from stages.windows.api import FrameDataset, WindowDataset, geometry, input_statistics, open_windows, windows_table
 from stages.windows.images import destagger
 from stages.windows.params import WindowsParams
 from stages.windows.plan import imu_grid_ns
@@ -105,12 +105,16 @@ def test_lidar_crop_is_the_forward_quarter_left_to_right(windows_seed11_run: Pat
 
 
 def test_frame_datasets_give_distinct_frames_and_work_with_worker_processes(windows_seed11_run: Path) -> None:
-    stats = imu_statistics([windows_seed11_run])
     for modality in ("rgb", "events", "lidar", "imu"):
+        stats = input_statistics([windows_seed11_run], modality)  # type: ignore[arg-type]
         ds = FrameDataset([windows_seed11_run], "train", modality, stats)  # type: ignore[arg-type]
         assert len(set(ds.times)) == len(ds) > 0
         x, prov = ds[0]
         assert x.dtype == torch.float32 and prov["sequence"] == "seed11"
+        if modality in ("events", "imu"):  # scaled to unit RMS / standardised on the training split
+            all_x = torch.stack([ds[i][0] for i in range(len(ds))])
+            rms = all_x.pow(2).mean(dim=(0, 2, 3) if modality == "events" else (0, 2)).sqrt()
+            torch.testing.assert_close(rms, torch.ones_like(rms), rtol=0.02, atol=0.0)
     rgb = FrameDataset([windows_seed11_run], "train", "rgb")
     assert float(rgb[0][0].min()) >= -1.0 and float(rgb[0][0].max()) <= 1.0
     loader = torch.utils.data.DataLoader(rgb, batch_size=4, num_workers=2)
