@@ -31,15 +31,16 @@ clock_sync:
   event_strategy: on_read
   qa_figures: true
 
-# Odometry (stages/odometry/params.py: OdometryParams): a backend's first pass, then offline refinement (local-map
-# registration with per-point deskew, gyro rotation, white-jerk smoothing), `refine_passes` times.
+# Odometry (stages/odometry/params.py: OdometryParams): a backend's first pass, then offline refinement: the
+# trajectory fused with the IMU (gyro + accelerometer, biases and gravity estimated), then `refine_passes` times
+# local-map registration with per-point deskew and the fusion again (without an IMU: white-jerk smoothing).
 odometry:
   backend: kiss_icp
   min_range_m: 1.0
   max_range_m: 100.0
   voxel_size_m: 1.0
   refine_passes: 2
-  imu_rotation: true
+  imu_fusion: true
   smooth: true
 
 # Ground truth (stages/ground_truth/params.py: GroundTruthParams): per LiDAR scan the nearest left RGB frame,

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 
-def _hat(phi: np.ndarray) -> np.ndarray:
+def hat(phi: np.ndarray) -> np.ndarray:
     """(N,3) -> (N,3,3) skew-symmetric matrices."""
     out = np.zeros(phi.shape[:-1] + (3, 3))
     out[..., 0, 1], out[..., 0, 2] = -phi[..., 2], phi[..., 1]
@@ -22,7 +22,7 @@ def _hat(phi: np.ndarray) -> np.ndarray:
 def _left_jacobian(phi: np.ndarray) -> np.ndarray:
     """(N,3) rotation vectors -> (N,3,3) SO(3) left Jacobians V (t = V rho)."""
     theta = np.linalg.norm(phi, axis=-1)[..., None, None]
-    k = _hat(phi)
+    k = hat(phi)
     k2 = k @ k
     small = theta < 1e-6
     th = np.where(small, 1.0, theta)

@@ -9,16 +9,19 @@ Steps:
 1. points (`points`): XYZ from the sensor's own XYZLut, zero returns dropped, then pixels without a main time,
    then the range crop; per-point main time = its measurement column's time (staggered layout);
 2. first pass (`backends`): kiss-icp (default) or rko-lio, one pose per scan at its reference time (latest point);
-3. refinement (`refine`, `smooth`), `refine_passes` times: each scan to the local map of its window with
-   per-point deskew from the current trajectory; then gyro rotation (`imu_rotation`) and position smoothing
-   (`smooth`) over the whole trajectory;
+3. refinement (with `refine_passes` > 0): the whole trajectory smoothed (`fusion`: the LiDAR poses fused with
+   the IMU's gyro and accelerometer, biases and gravity estimated, `imu_fusion`; without an IMU, positions under
+   a white-jerk prior, `smooth`), then `refine_passes` times: each scan registered to the local map of its window
+   with per-point deskew from the current trajectory (`refine`), and the smoothing again;
 4. outputs: `poses/` (one row per scan, `schemas`: POSES below), `scans/chunk_NNNNN.npz` (deskewed scans) +
    `scan_index/`, `odometry_report.json`, `qa/odometry.png`; the manifest's `qa` holds `accuracy` (flat
    `<backend>/<step>/<metric>` -> number), `figures` and `report`.
 
 Bad input policy: scans without any column time (e.g. before the Ouster's sync lock) or with fewer than
 `MIN_POINTS` usable points are skipped and counted (`streams.input.counts`, and a warning); fewer than
-`min_scans` usable scans, no LiDAR in the rig, or rko-lio without an IMU is an `OctoError` naming the fix.
+`min_scans` usable scans, no LiDAR in the rig, or rko-lio without an IMU is an `OctoError` naming the fix. An IMU
+that covers none of the scans is a warning (the refinement smooths without it); IMU gaps over 50 ms get a loose
+constant-velocity factor in the fusion.
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from pipeline.stage_contract import StageInputs
 from stages.clock_sync import api as synced_api
 from stages.decode import api as decoded_api
 from stages.odometry.backends import BackendContext, make_backend
+from stages.odometry.fusion import ImuNoise, ImuSeries, LidarPairs, fuse, imu_covers, imu_series
 from stages.odometry.layout import (
     FIGURE_FILE,
     INPUT_STREAM,
@@ -62,7 +66,7 @@ from stages.odometry.params import OdometryParams, check_params
 from stages.odometry.points import ScanGeometry, ScanPoints, scan_points
 from stages.odometry.refine import deskew_to_body, extended, refine_pass
 from stages.odometry.seed import imu_arrays, seed_twist_from_imu
-from stages.odometry.smooth import gyro_increments, imu_rotations, smooth_positions
+from stages.odometry.smooth import smooth_positions
 from stages.odometry.trajectory import Trajectory, body_velocities
 
 log = logging.getLogger(__name__)
@@ -251,44 +255,75 @@ def run(params: OdometryParams, inputs: StageInputs, out: Path) -> int:
         t0 = time.perf_counter()
         ids, t_ref, poses = first_pass(params, job, writer)
         steps.record("first_pass", t_ref, poses, time.perf_counter() - t0)
-        poses, velocities = refine(params, job, ids, t_ref, poses, steps)
+        poses, velocities = refine(params, job, ids, t_ref, poses, steps, writer.warn)
         write_outputs(params, job, writer, ids, t_ref, poses, velocities, steps)
     return 0
 
 
 def refine(p: OdometryParams, job: OdometryInputs, ids: np.ndarray, t_ref: np.ndarray, poses: np.ndarray,
-           steps: StepLog) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """The refinement passes (see the module docstring); returns final poses and body velocities."""
+           steps: StepLog, warn: Callable[[str], None]) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The refinement (see the module docstring): the trajectory smoothed, then `refine_passes` times a local-map
+    pass and the smoothing again. Returns the final poses and body velocities; `warn` takes the run's warnings."""
+    if p.refine_passes == 0:
+        velocities = body_velocities(t_ref, poses)
+        steps.record("final", t_ref, poses, 0.0, velocities)
+        return poses, velocities
     read: Callable[[int], ScanPoints] = lambda pos: job.points(int(ids[pos]), p)  # noqa: E731
-    gyro = None
-    if p.imu_rotation and job.imu is not None and job.body_T_imu is not None:
-        t_imu, _, gyr = imu_arrays(job.imu, job.body_T_imu)
-        G, ok = gyro_increments(t_ref, t_imu, gyr)
-        gyro = (t_imu, gyr, G, ok)
-    bias = np.zeros(3)
+    smoother = make_smoother(p, job, t_ref, warn)
+    poses, velocities = smoother(poses, steps, "0")
     for k in range(1, p.refine_passes + 1):
         t0 = time.perf_counter()
         poses, _ = refine_pass(t_ref, poses, read, job.body_T_lidar, p.refine_window, p.refine_voxel_m,
                                p.refine_max_corr_m, p.refine_iterations)
         steps.record(f"refine_{k}", t_ref, poses, time.perf_counter() - t0)
-        if gyro is not None:
-            t0 = time.perf_counter()
-            R, bias = imu_rotations(t_ref, poses[:, :3, :3], gyro[2], gyro[3], p.smooth_lidar_sigma_rad,
-                                    p.gyro_sigma_rad)
-            poses = poses.copy()
-            poses[:, :3, :3] = R
-            steps.record(f"imu_rotation_{k}", t_ref, poses, time.perf_counter() - t0)
-        if p.smooth:
-            t0 = time.perf_counter()
-            poses = poses.copy()
-            poses[:, :3, 3] = smooth_positions(t_ref, poses[:, :3, 3], p.smooth_lidar_sigma_m,
-                                               p.smooth_jerk_sigma_mps3)
-            steps.record(f"smooth_{k}", t_ref, poses, time.perf_counter() - t0)
-    lin, ang = body_velocities(t_ref, poses)
-    if gyro is not None:  # the bias-corrected gyro is the better angular velocity
-        ang = np.column_stack([np.interp(t_ref, gyro[0], gyro[1][:, c]) for c in range(3)]) - bias
-    steps.record("final", t_ref, poses, 0.0, (lin, ang))
-    return poses, (lin, ang)
+        poses, velocities = smoother(poses, steps, str(k))
+    steps.record("final", t_ref, poses, 0.0, velocities)
+    return poses, velocities
+
+
+Smoother = Callable[[np.ndarray, StepLog, str], tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]]
+
+
+def make_smoother(p: OdometryParams, job: OdometryInputs, t_ref: np.ndarray, warn: Callable[[str], None]) -> Smoother:
+    """The whole-trajectory smoothing step: (poses (N,4,4), steps, label) -> (poses, (linear, angular) body
+    velocities), recorded as step `imu_fusion_<label>` (`imu_fusion` and an IMU covering the scans),
+    `smooth_<label>` (else `smooth`) or not at all (poses unchanged, velocities from their differences)."""
+    imu = None
+    if p.imu_fusion and job.imu is not None and job.body_T_imu is not None and job.imu.num_rows >= 2:
+        imu = imu_series(*imu_arrays(job.imu, job.body_T_imu), job.body_T_imu)
+        if not imu_covers(t_ref, imu).any():
+            warn("odometry: the synced IMU covers none of the LiDAR scans; the refinement smooths without it "
+                 "(check clock_sync's IMU mapping)")
+            imu = None
+    if imu is not None:
+        return _fusion_smoother(p, imu, t_ref)
+
+    def smoothed(poses: np.ndarray, steps: StepLog, label: str) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        if not p.smooth:
+            return poses, body_velocities(t_ref, poses)
+        t0 = time.perf_counter()
+        poses = poses.copy()
+        poses[:, :3, 3] = smooth_positions(t_ref, poses[:, :3, 3], p.smooth_lidar_sigma_m, p.smooth_jerk_sigma_mps3)
+        steps.record(f"smooth_{label}", t_ref, poses, time.perf_counter() - t0)
+        return poses, body_velocities(t_ref, poses)
+    return smoothed
+
+
+def _fusion_smoother(p: OdometryParams, imu: ImuSeries, t_ref: np.ndarray) -> Smoother:
+    """`make_smoother`'s LiDAR-inertial step (`fusion.fuse`)."""
+    noise = ImuNoise(p.imu_gyro_noise_radps_sqrt_hz, p.imu_accel_noise_mps2_sqrt_hz, p.imu_gyro_bias_radps,
+                     p.imu_accel_bias_mps2)
+    pairs = LidarPairs(p.fusion_pair_scans, p.fusion_lidar_sigma_m, p.fusion_lidar_sigma_rad)
+
+    def fused(poses: np.ndarray, steps: StepLog, label: str) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        t0 = time.perf_counter()
+        out = fuse(t_ref, poses, imu, noise, pairs)
+        velocities = (out.linear_mps, out.angular_radps)
+        steps.record(f"imu_fusion_{label}", t_ref, out.world_T_body, time.perf_counter() - t0, velocities)
+        log.info("odometry imu_fusion_%s: gyro bias %s rad/s, accelerometer bias %s m/s^2", label,
+                 np.round(out.gyro_bias_radps, 6), np.round(out.accel_bias_mps2, 4))
+        return out.world_T_body, velocities
+    return fused
 
 
 def write_outputs(p: OdometryParams, job: OdometryInputs, writer: ShardWriter, ids: np.ndarray, t_ref: np.ndarray,

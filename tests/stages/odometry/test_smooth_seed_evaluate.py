@@ -1,4 +1,4 @@
-"""Smoother (gyro rotation with bias, positions), IMU seed, evaluation and parameter checks (no recording)."""
+"""Position smoother, IMU seed, evaluation and parameter checks (no recording; the IMU fusion: test_fusion)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pipeline.errors import ConfigError
 from stages.odometry.backends import BackendContext, make_backend
 from stages.odometry.evaluate import evaluate
 from stages.odometry.params import OdometryParams, check_params
-from stages.odometry.se3 import se3_exp, so3_exp, so3_log
+from stages.odometry.se3 import se3_exp
 from stages.odometry.seed import seed_twist_from_imu
-from stages.odometry.smooth import gyro_increments, imu_rotations, smooth_positions
+from stages.odometry.smooth import smooth_positions
 from stages.odometry.trajectory import Trajectory
 
 
@@ -25,26 +25,6 @@ def _drive(n: int = 120) -> tuple[np.ndarray, np.ndarray]:
     for i in range(1, n):
         P.append(P[-1] @ se3_exp(((twist + wobble[i]) * 0.1)[None])[0])
     return t, np.asarray(P)
-
-
-def test_imu_rotations_use_the_gyro_and_estimate_its_bias() -> None:
-    t, P = _drive()
-    R_true = P[:, :3, :3]
-    rng = np.random.default_rng(1)
-    bias = np.array([2e-3, -1e-3, 3e-3])
-    # gyro at 400 Hz: the true rate between scans (constant per interval) plus the bias
-    t_imu = np.arange(t[0], t[-1] + 1, 2_500_000, dtype=np.int64)
-    rates = so3_log(np.swapaxes(R_true[:-1], 1, 2) @ R_true[1:]) / 0.1
-    k = np.minimum(np.searchsorted(t, t_imu, side="right") - 1, t.size - 2)
-    G, ok = gyro_increments(t, t_imu, rates[k] + bias)
-    assert ok.all()
-    noisy = R_true @ so3_exp(rng.normal(0, 3e-4, (t.size, 3)))
-    R, b = imu_rotations(t, noisy, G, ok, sigma_r=3e-4, sigma_g=2e-5)
-    rel = lambda R_: so3_log(np.swapaxes(R_[:-2], 1, 2) @ R_[2:])  # noqa: E731
-    err_before = np.sqrt(np.mean((rel(noisy) - rel(R_true)) ** 2))
-    err_after = np.sqrt(np.mean((rel(R) - rel(R_true)) ** 2))
-    assert err_after < err_before / 5
-    assert np.allclose(b, bias, atol=3e-4)
 
 
 def test_smooth_positions_reduce_noise() -> None:
@@ -83,6 +63,10 @@ def test_bad_params_and_rko_without_imu_are_clear_errors() -> None:
         check_params(replace(OdometryParams(), min_range_m=50.0, max_range_m=10.0))
     with pytest.raises(ConfigError, match="min_scans"):
         check_params(replace(OdometryParams(), min_scans=2))
+    with pytest.raises(ConfigError, match="fusion_pair_scans"):
+        check_params(replace(OdometryParams(), fusion_pair_scans=0))
+    with pytest.raises(ConfigError, match="imu_accel_noise_mps2_sqrt_hz"):
+        check_params(replace(OdometryParams(), imu_accel_noise_mps2_sqrt_hz=0.0))
     ctx = BackendContext(np.eye(4), None, None, np.zeros(6), 0.1)
     with pytest.raises(ConfigError, match="needs the VectorNav IMU"):
         make_backend(replace(OdometryParams(), backend="rko_lio"), ctx)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.rig_bundle import load_rig
 from stages.odometry import api as odometry_api
 from stages.odometry.evaluate import truth_trajectory
 from stages.simulate.api import open_truth, truth_table
@@ -88,18 +89,22 @@ def test_imu_is_the_body_frame_motion_on_a_uniform_grid(windows_seed11_run: Path
     assert abs(np.mean(np.concatenate(accel_z)) - 9.81) < 0.3  # gravity's reaction along body +z
 
 
-def test_lidar_crop_is_the_forward_quarter_left_to_right(windows_seed11_run: Path, odo_default_run: Path) -> None:
+def test_lidar_crop_is_the_forward_quarter_left_to_right(windows_seed11_run: Path, odo_default_run: Path,
+                                                         odo_seed11_run: Path) -> None:
+    """The kept columns' azimuths, seen from the LiDAR in the body axes (rig.yaml), on the first scan (at rest)."""
     geo = geometry(windows_seed11_run)
     cols = geo["lidar_columns"]
+    rig = load_rig(odo_seed11_run / "rig").rig
+    origin = np.asarray(rig.sensors["lidar"].body_T_sensor, np.float64).reshape(4, 4)[:3, 3]
     scan = next(odometry_api.iter_deskewed_scans(odo_default_run))
-    xyz = destagger(scan.xyz_body_m, geo["pixel_shift_by_row"])
+    xyz = destagger(scan.xyz_body_m - origin, geo["pixel_shift_by_row"])
     valid = destagger(scan.valid, geo["pixel_shift_by_row"])
     az = np.degrees(np.arctan2(xyz[..., 1], xyz[..., 0]))
     col_az = np.array([np.median(az[valid[:, c], c]) for c in cols])
     assert cols.size == round(xyz.shape[1] * P.lidar_fov_deg / 360)
     assert abs(col_az[cols.size // 2]) < 1.0
     assert np.all(np.diff(col_az) < 0)
-    assert col_az[0] > 40 and col_az[-1] < -40
+    assert col_az[0] > 44 and col_az[-1] < -44
     stored = WindowDataset([windows_seed11_run], ["train", "val", "test"], arrays=("lidar_range_m",))[0]
     assert stored["lidar_range_m"].shape[-1] == cols.size
 
