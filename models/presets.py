@@ -133,29 +133,11 @@ def preset(modality: Modality, name: PresetName) -> TokenizerConfig:
 
 def build_tokenizer(config: TokenizerConfig) -> FrameTokenizer | ImuTokenizer:
     """Instantiate the tokenizer a config describes (on the current default device)."""
+    common = {"dim": config.dim, "enc_depth": config.enc_depth, "dec_depth": config.dec_depth,
+              "heads": config.heads, "mlp_ratio": config.mlp_ratio, "fsq_levels": config.fsq_levels}
     if config.modality == "imu":
-        return ImuTokenizer(
-            channels=config.in_channels,
-            samples=config.input_hw[1],
-            chunk=config.patch[1],
-            dim=config.dim,
-            enc_depth=config.enc_depth,
-            dec_depth=config.dec_depth,
-            heads=config.heads,
-            mlp_ratio=config.mlp_ratio,
-            fsq_levels=config.fsq_levels,
-            conv_width=config.cnn_width,
-        )
-    return FrameTokenizer(
-        in_channels=config.in_channels,
-        out_channels=config.out_channels,
-        input_hw=config.input_hw,
-        patch=config.patch,
-        dim=config.dim,
-        enc_depth=config.enc_depth,
-        dec_depth=config.dec_depth,
-        heads=config.heads,
-        mlp_ratio=config.mlp_ratio,
-        fsq_levels=config.fsq_levels,
-        cnn_width=config.cnn_width,
-    )
+        return ImuTokenizer(channels=config.in_channels, samples=config.input_hw[1], chunk=config.patch[1],
+                            conv_width=config.cnn_width, **common)  # type: ignore[arg-type]
+    return FrameTokenizer(in_channels=config.in_channels, out_channels=config.out_channels,
+                          input_hw=config.input_hw, patch=config.patch, cnn_width=config.cnn_width,
+                          **common)  # type: ignore[arg-type]
