@@ -62,7 +62,17 @@ def test_every_stage_has_a_command_and_batch_offers_the_per_sequence_ones() -> N
 
 
 def test_expected_entries_name_the_stage_package() -> None:
+    params_doc = yaml.safe_load((REPO_ROOT / "params.yaml").read_text())
     for stage in STAGES.values():
-        want = expected_dvc_stage(stage)
+        want = expected_dvc_stage(stage, params_doc)
         assert f"stages/{stage.name}" in want["do"]["deps"]
-        assert want["do"]["outs"][0].endswith("/" + stage.output)
+        per_item = "/${item}" if stage.foreach == "modalities" else ""
+        assert want["do"]["outs"][0].endswith(f"/{stage.output}{per_item}")
+
+
+def test_a_per_modality_stage_depends_on_every_listed_sequence() -> None:
+    stage = STAGES["train_tokenizer"]
+    want = expected_dvc_stage(stage, {"train_tokenizer": {"sequences": ["a", "b"]}})
+    assert want["foreach"] == "${train_tokenizer.modalities}"
+    assert want["do"]["deps"][:2] == ["data/a/windows", "data/b/windows"]
+    assert want["do"]["cmd"] == "octo train-tokenizer data --modality ${item} --params params.yaml"

@@ -61,10 +61,13 @@ def test_tiny_tokenizer_beats_the_mean_frame_on_held_out_windows(data_dir: Path,
     config = preset(modality, "tiny")  # type: ignore[arg-type]
     from models.losses import reconstruction_loss
 
-    with torch.no_grad():
-        x = fit_input(torch.stack([held[i][0] for i in range(len(held))]), config)
-        loss, _ = reconstruction_loss(modality, model(x)[0], x)  # type: ignore[arg-type]
-    assert float(loss) == pytest.approx(m["model"]["loss"], rel=1e-4)
+    batch, total, n = config.batch_size, 0.0, 0
+    with torch.no_grad():  # batched as the stage scores (the events loss balances within a batch)
+        for start in range(0, len(held), batch):
+            x = fit_input(torch.stack([held[i][0] for i in range(start, min(start + batch, len(held)))]), config)
+            loss, _ = reconstruction_loss(modality, model(x)[0], x)  # type: ignore[arg-type]
+            total, n = total + float(loss) * x.shape[0], n + x.shape[0]
+    assert total / n == pytest.approx(m["model"]["loss"], rel=1e-4)
 
 
 def test_a_killed_run_resumes_to_the_uninterrupted_weights(windows_seed11_run: Path, tmp_path: Path) -> None:
@@ -92,18 +95,19 @@ def test_a_killed_run_resumes_to_the_uninterrupted_weights(windows_seed11_run: P
 
 
 def test_ddp_under_torchrun_trains_and_rank_0_writes(data_dir: Path, tmp_path: Path) -> None:
-    """Two CPU processes (gloo) under torchrun, as the paper preset runs on GPUs: one output, the asked steps."""
+    """Two CPU processes (gloo) under torchrun, as the paper preset runs on GPUs: one output, the asked steps
+    (20: OneCycle's warm-up of pct_start 0.1 needs more than 10)."""
     import subprocess
     import sys
 
     bin_dir = Path(sys.executable).parent
     out = tmp_path / "tokenizers" / "imu"
     cmd = [str(bin_dir / "torchrun"), "--standalone", "--nproc_per_node", "2", str(bin_dir / "octo"),
-           "train-tokenizer", str(data_dir), "--modality", "imu", "--steps", "4", "--batch-size", "2",
+           "train-tokenizer", str(data_dir), "--modality", "imu", "--steps", "20", "--batch-size", "2",
            "--num-workers", "0", "--threads", "1", "--no-figure", "--out", str(out)]
     params = tmp_path / "params.yaml"
     params.write_text("train_tokenizer:\n  sequences: [seed11]\n")
     done = subprocess.run([*cmd, "--params", str(params)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     m = torch.load(out / "model" / "tokenizer.pt", weights_only=False)["metrics"]
-    assert m["steps"] == 4
+    assert m["steps"] == 20
