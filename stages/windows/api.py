@@ -62,12 +62,14 @@ class _Arrays:
         self.outputs = outputs
         self._maps: dict[tuple[int, int, str], np.ndarray] = {}
 
-    def window(self, output: int, shard: int, index: int, name: str) -> np.ndarray:
+    def window(self, output: int, shard: int, index: int, name: str, slot: int | None = None) -> np.ndarray:
+        """Array `name` of one window (or of one slot of it: only those bytes are read)."""
         key = (output, shard, name)
         if key not in self._maps:
             path = self.outputs[output].file(SAMPLES_STREAM, f"{shard_dir(shard)}/{name}.npy")
             self._maps[key] = np.load(path, mmap_mode="r")
-        return np.array(self._maps[key][index])  # a copy: the map is read-only
+        view = self._maps[key][index] if slot is None else self._maps[key][index, slot]
+        return np.array(view)  # a copy: the map is read-only
 
     def __getstate__(self) -> dict[str, Any]:
         return {"outputs": self.outputs, "_maps": {}}  # workers open their own maps
@@ -197,12 +199,11 @@ class FrameDataset(Dataset[tuple[torch.Tensor, dict[str, Any]]]):
         output, shard, index, slot, _, _ = self.items[i]
         if slot <= 0:
             return None
-        stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality])
-        return model_input(self.modality, stored[slot - 1], self.stats)
+        stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality], slot - 1)
+        return model_input(self.modality, stored, self.stats)
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, Any]]:
         output, shard, index, slot, sequence, window = self.items[i]
-        stored = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality])
-        array = stored if slot < 0 else stored[slot]
+        array = self.arrays.window(output, shard, index, FRAME_ARRAY[self.modality], None if slot < 0 else slot)
         x = model_input(self.modality, array, self.stats)
         return x, {"sequence": sequence, "window": window, "slot": slot, "t_ns": self.times[i]}
