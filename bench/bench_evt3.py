@@ -7,9 +7,12 @@ Data sets:
 - fixture: the real IMX636 ROS 2 bag in ../shared/fixtures/evt3_ros2_db3_hd_trigger (105 EventPackets,
   82,469 events, many TIME_HIGH/OTHERS words), if present.
 
-Each decoder runs in its own subprocess (so `ru_maxrss` is its own peak), is warmed up first (numba compile
-or cache load excluded) and is timed best-of-N on (a) the whole stream in one call and (b) its packets fed in
-order to one stateful decoder. "+decode MiB" is the peak RSS growth during the timed runs.
+Timing: both decoders are warmed up (numba compile or cache load excluded) and timed in one process, best
+of N, alternating ours/evt3 within every repetition (each goes first as often), on (a) the whole stream in
+one call and (b) its packets fed in order to one stateful decoder. Alternating matters on a shared VM:
+timing each decoder in its own process minutes apart let the host's load swing a ratio by +-25 %. Memory:
+each decoder then runs once more in its own subprocess, so `ru_maxrss` is its own peak; "+decode MiB" is
+the peak RSS growth there.
 
 Usage: python bench/bench_evt3.py [--events 5000000] [--repeat 5]   (about 20 s on 2 cores)
 """
@@ -107,24 +110,44 @@ def _decode_evt3(packets: list[bytes]) -> int:
     return sum(int(c.x.sum(dtype=np.int64)) for c in chunks)
 
 
-def _decode_worker(decoder: str, mode: str, path: str, repeat: int) -> dict:
+def _packets(path: str, mode: str) -> list[bytes]:
     raw = Path(path).read_bytes()
     if mode == "buffer":
-        packets = [raw]
-    else:
-        cuts = np.load(path + ".cuts.npy") * 2
-        packets = [raw[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
-    run = _decode_ours if decoder == "ours" else _decode_evt3
-    run([raw[:20_000]])  # warm-up: numba compile or cache load, first-call costs
-    base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    best = float("inf")
-    check = 0
+        return [raw]
+    cuts = np.load(path + ".cuts.npy") * 2
+    return [raw[a:b] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+
+_RUNS = {"ours": _decode_ours, "evt3": _decode_evt3}
+
+
+def _time_worker(path: str, repeat: int) -> dict:
+    """Best-of-`repeat` seconds per (decoder, mode), the decoders alternating within each repetition."""
+    inputs = {mode: _packets(path, mode) for mode in ("buffer", "packets")}
+    for run in _RUNS.values():
+        run([inputs["buffer"][0][:20_000]])  # warm-up: numba compile or cache load, first-call costs
+    best: dict[str, float] = {}
+    checks: dict[str, int] = {}
+    order = list(_RUNS.items())
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        check = run(packets)
-        best = min(best, time.perf_counter() - t0)
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return dict(best_s=best, check=check, n_packets=len(packets), base_kb=base_kb, peak_kb=peak_kb)
+        order.reverse()  # each decoder goes first (input cold in the cache) as often as second
+        for mode, packets in inputs.items():
+            for decoder, run in order:
+                t0 = time.perf_counter()
+                checks[f"{decoder}/{mode}"] = run(packets)
+                key = f"{decoder}/{mode}"
+                best[key] = min(best.get(key, float("inf")), time.perf_counter() - t0)
+    n_packets = {mode: len(p) for mode, p in inputs.items()}
+    return dict(best_s=best, check=checks, n_packets=n_packets)
+
+
+def _memory_worker(decoder: str, mode: str, path: str) -> dict:
+    packets = _packets(path, mode)
+    run = _RUNS[decoder]
+    run([packets[0][:20_000]])
+    base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    run(packets)
+    return dict(base_kb=base_kb, peak_kb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 def _run_json(args: list[str]) -> dict:
@@ -135,24 +158,22 @@ def _run_json(args: list[str]) -> dict:
 
 def _table(name: str, meta: dict, path: str, repeat: int) -> None:
     n_cd, mb = meta["n_cd"], meta["nbytes"] / 1e6
-    rows = []
-    for mode in ("buffer", "packets"):
-        for decoder in ("ours", "evt3"):
-            res = _run_json(["--repeat", str(repeat), "--decode", decoder, mode, path])
-            rows.append((decoder, mode, res))
+    timing = _run_json(["--repeat", str(repeat), "--time", path])
     print(f"\n{name}: {n_cd:,} CD events, {mb:.2f} MB ({meta['nbytes'] / n_cd:.2f} B/event)")
     head = ("decoder", "input", "Mev/s", "MB/s", "vs evt3", "peak RSS MiB", "+decode MiB")
     print(f"{head[0]:<8} {head[1]:<20} {head[2]:>7} {head[3]:>7} {head[4]:>8} {head[5]:>13} {head[6]:>12}")
-    evt3_s = {m: r["best_s"] for d, m, r in rows if d == "evt3"}
-    for decoder, mode, r in rows:
-        label = "1 buffer" if mode == "buffer" else f"{r['n_packets']} packets"
-        print(
-            f"{decoder:<8} {label:<20} {n_cd / r['best_s'] / 1e6:7.1f} {mb / r['best_s']:7.1f} "
-            f"{evt3_s[mode] / r['best_s']:8.2f} {r['peak_kb'] / 1024:13.0f} "
-            f"{(r['peak_kb'] - r['base_kb']) / 1024:12.0f}"
-        )
-    if len({r["check"] for _, _, r in rows}) != 1:
-        sums = ", ".join(f"{d}/{m}={r['check']}" for d, m, r in rows)
+    for mode in ("buffer", "packets"):
+        for decoder in _RUNS:
+            mem = _run_json(["--memory", decoder, mode, path])
+            best_s = timing["best_s"][f"{decoder}/{mode}"]
+            label = "1 buffer" if mode == "buffer" else f"{timing['n_packets'][mode]} packets"
+            print(
+                f"{decoder:<8} {label:<20} {n_cd / best_s / 1e6:7.1f} {mb / best_s:7.1f} "
+                f"{timing['best_s'][f'evt3/{mode}'] / best_s:8.2f} {mem['peak_kb'] / 1024:13.0f} "
+                f"{(mem['peak_kb'] - mem['base_kb']) / 1024:12.0f}"
+            )
+    if len(set(timing["check"].values())) != 1:
+        sums = ", ".join(f"{k}={v}" for k, v in timing["check"].items())
         raise SystemExit(f"decoders disagree on sum(x): {sums}")
 
 
@@ -161,16 +182,19 @@ def main() -> None:
     ap.add_argument("--events", type=int, default=5_000_000)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--prepare", nargs=2, metavar=("DATASET", "FILE"), help=argparse.SUPPRESS)
-    ap.add_argument("--decode", nargs=3, metavar=("DECODER", "MODE", "FILE"), help=argparse.SUPPRESS)
+    ap.add_argument("--time", metavar="FILE", help=argparse.SUPPRESS)
+    ap.add_argument("--memory", nargs=3, metavar=("DECODER", "MODE", "FILE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.prepare:
         dataset, path = args.prepare
         meta = _prepare_synthetic(path, args.events) if dataset == "synthetic" else _prepare_fixture(path)
         print(json.dumps(meta))
         return
-    if args.decode:
-        decoder, mode, path = args.decode
-        print(json.dumps(_decode_worker(decoder, mode, path, args.repeat)))
+    if args.time:
+        print(json.dumps(_time_worker(args.time, args.repeat)))
+        return
+    if args.memory:
+        print(json.dumps(_memory_worker(*args.memory)))
         return
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -87,7 +88,7 @@ _LOWBIT_INDEX[1 << np.arange(12)] = np.arange(12)
 # TLAST_SEG the last clean time before them; TLAST: last clean time; SPAN: open span row or -1; WORD0: stream
 # index of words[0]; N*: output counts and per-packet counters; NEED_*: capacity the kernel asks for; then the
 # decoder's settings (sensor size, max jump, re-lock words, re-lock behind ticks).
-# The block S_TENT .. S_WORD0 is contiguous so that a feed sets and reads it in one operation.
+# The block S_TENT .. S_WORD0 is contiguous so that a feed reads it in one operation.
 (S_TH, S_TH_RAW, S_LOW, S_Y, S_BASE, S_POL, S_LOCKED, S_EVER, S_REF, S_RUN, S_TLAST, S_TLAST_SEG, S_SEGWORD,
  S_TENT, S_SPAN, S_NC, S_SEGC, S_NT, S_SEGT, S_NQ, S_NQT, S_NSP, S_NROLL, S_NOTHERS, S_NCONT, S_NUNK, S_WORD0,
  S_SYS, S_NEED_C, S_NEED_Q, S_NEED_T, S_NEED_QT, S_NEED_SP, S_WIDTH, S_HEIGHT, S_MAXJ, S_RELOCK, S_BEHIND,
@@ -149,9 +150,9 @@ class Evt3Quarantine:
     spans: tuple[CorruptSpan, ...]
 
 
-@dataclass(frozen=True)
-class Evt3Chunk:
-    """Result of one `Evt3Decoder.feed` (or `flush`).
+class Evt3Chunk(NamedTuple):
+    """Result of one `Evt3Decoder.feed` (or `flush`); a NamedTuple because one is built per bag packet
+    (~1 ms of data) and a frozen dataclass costs 4 us to build, a third of the per-packet overhead.
 
     Clean CD events (N,): t_us int64 us (non-decreasing across the whole stream), x, y uint16, p uint8
     (1 = ON). Clean triggers (M,): trig_t_us int64, trig_edge uint8 (value as encoded), trig_id uint8.
@@ -207,9 +208,19 @@ def _put_q(q, nq, sp, ok, tc, qtime, qreason, qspan, x, y, p):
 
 
 @njit(cache=True)
-def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
-    """One pass over words[i0:] into preallocated outputs; returns the index reached (< len: out of room)."""
+def _decode_kernel(words, i0, kc, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
+    """One pass over words[i0:] into preallocated outputs; returns the index reached (< len: out of room).
+
+    i0 == 0 starts a packet: its counters restart, after the kc events / kt triggers carried in ct.. / tr
+    (the previous packet's tentative tail), with span row 0 open when s[S_SPAN] >= 0.
+    """
     n = words.shape[0]
+    if i0 == 0:
+        s[S_NC] = kc
+        s[S_NT] = kt
+        s[S_SEGC] = s[S_SEGT] = s[S_NQ] = s[S_NQT] = 0
+        s[S_NROLL] = s[S_NOTHERS] = s[S_NCONT] = s[S_NUNK] = 0
+        s[S_NSP] = 1 if s[S_SPAN] >= 0 else 0
     width = s[S_WIDTH]
     height = s[S_HEIGHT]
     max_jump = s[S_MAXJ]
@@ -251,13 +262,14 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
     need_c = need_q = need_t = need_qt = need_sp = 0
     ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
     y_ok = ey < height
-    i = i0
-    while i < n:
+    stop = n  # the word reached: n, or the word that found an output full (not consumed)
+    for i in range(i0, n):
         w = np.int64(words[i])
         c = w >> 12
         if c == 2:  # ADDR_X
             if nc >= cap_c:
                 need_c = nc + 1
+                stop = i
                 break
             xx = w & 0x7FF
             if ok and xx < width and y_ok:
@@ -270,12 +282,19 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
             else:
                 if nq >= cap_q:
                     need_q = nq + 1
+                    stop = i
                     break
                 _put_q(q, nq, sp, ok, tc, qtime, qreason, qspan, xx, ey, (w >> 11) & 1)
                 nq += 1
         elif c == 6:  # TIME_LOW
             low = w & 0xFFF
-            ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
+            if locked:  # fast path (ever is set whenever locked): only the time and its order change
+                tc = (th << 12) | low
+                ok = tc >= tlast
+                if not ok:
+                    qreason, qtime, qspan = REASON_TIME_BACKWARD, tc, -1
+            else:
+                ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
         elif c == 0:  # ADDR_Y
             ey = w & 0x7FF
             sys_type = (w >> 11) & 1
@@ -284,6 +303,7 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
             nbits = 12 if c == 4 else 8
             if nc + 12 > cap_c:
                 need_c = nc + 12
+                stop = i
                 break
             m = w & (0xFFF if c == 4 else 0xFF)
             if ok and y_ok and base + nbits <= width:
@@ -299,6 +319,7 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
             else:
                 if nq + 12 > cap_q:
                     need_q = nq + 12
+                    stop = i
                     break
                 for j in range(nbits):
                     if (m >> j) & 1:
@@ -343,6 +364,7 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
                         need_q = nq + mv
                         need_qt = nqt + mvt
                         need_sp = nsp + 1
+                        stop = i
                         break
                     if tent:
                         wstart = segword
@@ -426,6 +448,7 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
             if ok:
                 if nt >= cap_t:
                     need_t = nt + 1
+                    stop = i
                     break
                 tr[nt, TR_T] = tc
                 tr[nt, TR_EDGE] = w & 1
@@ -435,6 +458,7 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
             else:
                 if nqt >= cap_qt:
                     need_qt = nqt + 1
+                    stop = i
                     break
                 qtr[nqt, QT_T] = qtime
                 qtr[nqt, QT_EDGE] = w & 1
@@ -450,7 +474,6 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
             ncont += 1
         else:
             nunk += 1
-        i += 1
     s[S_TH] = th
     s[S_TH_RAW] = th_raw
     s[S_LOW] = low
@@ -483,22 +506,16 @@ def _decode_kernel(words, i0, s, ct, cx, cy, cp, tr, q, qtr, sp):
     s[S_NEED_T] = need_t
     s[S_NEED_QT] = need_qt
     s[S_NEED_SP] = need_sp
-    return i
+    if stop == n:
+        s[S_WORD0] = word0 + n
+    return stop
 
 
-_EVENT_COLS = (np.int64, np.uint16, np.uint16, np.uint8)
 _WORD = np.dtype("<u2")  # EVT3 words are little-endian; the kernel reads them natively
 if not _WORD.isnative:
     raise ImportError("stages.decode.codecs.evt3 needs a little-endian host (EVT3 words are little-endian)")
 _EMPTY = {np.dtype(d): np.empty(0, dtype=d) for d in (np.int64, np.int32, np.uint16, np.uint8)}
 _EMPTY_ROWS = {k: np.empty((0, k), dtype=np.int64) for k in (TR_SIZE, Q_SIZE, QT_SIZE, SP_SIZE)}
-
-
-def _columns(dtypes: tuple, n: int) -> list[np.ndarray]:
-    """New 1-D arrays of length n; n == 0 returns shared empties (nothing can be written to them)."""
-    if n == 0:
-        return [_EMPTY[np.dtype(d)] for d in dtypes]
-    return [np.empty(n, dtype=d) for d in dtypes]
 
 
 def _rows(rows: np.ndarray, used: int, need: int, minimum: int) -> np.ndarray:
@@ -531,6 +548,8 @@ def _as_words(words: np.ndarray | bytes | bytearray | memoryview) -> np.ndarray:
     if isinstance(words, bytes) and not len(words) % 2:
         return np.frombuffer(words, dtype=_WORD)
     if isinstance(words, np.ndarray):
+        if words.dtype == np.uint8 and words.ndim == 1 and words.flags.c_contiguous and not words.size % 2:
+            return words.view(_WORD)  # what the decode stage passes: a bag message's byte array
         if words.ndim != 1:
             raise Evt3FormatError(
                 f"EVT3 packet array has shape {words.shape}; pass a 1-D uint8 or uint16 array"
@@ -616,22 +635,22 @@ class Evt3Decoder:
         w = _as_words(words)
         n = w.shape[0]
         s = self._s
-        kc = self._carry_ev[0].shape[0]
+        carry_t, carry_x, carry_y, carry_p = self._carry_ev
+        kc = carry_t.shape[0]
         kt = self._carry_tr.shape[0]
-        ev = _columns(_EVENT_COLS, n + kc + 16)
+        cap = n + kc + 16
+        ev = [np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.uint16), np.empty(cap, dtype=np.uint16),
+              np.empty(cap, dtype=np.uint8)]  # fmt: skip
         if kc:
-            for a, b in zip(ev, self._carry_ev, strict=True):
-                a[:kc] = b
+            ev[0][:kc], ev[1][:kc], ev[2][:kc], ev[3][:kc] = carry_t, carry_x, carry_y, carry_p
         tr = _rows(self._carry_tr, kt, kt, 16) if kt else _EMPTY_ROWS[TR_SIZE]
         q, qtr, sp = _EMPTY_ROWS[Q_SIZE], _EMPTY_ROWS[QT_SIZE], _EMPTY_ROWS[SP_SIZE]
-        s[S_NC : S_WORD0 + 1] = (kc, 0, kt, 0, 0, 0, 0, 0, 0, 0, 0, self._words_seen)
         if self._open_span is not None:
             sp = np.zeros((8, SP_SIZE), dtype=np.int64)
             sp[0] = self._open_span
             sp[0, SP_NEV] = sp[0, SP_NTRIG] = 0
             s[S_SPAN] = 0
-            s[S_NSP] = 1
-        i = _decode_kernel(w, 0, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
+        i = _decode_kernel(w, 0, kc, kt, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
         while i < n:  # out of room: grow what the kernel asked for and go on from word i
             if s[S_NEED_C] > ev[0].shape[0]:
                 used, cap = int(s[S_NC]), max(2 * ev[0].shape[0], int(s[S_NEED_C]))
@@ -644,7 +663,7 @@ class Evt3Decoder:
                 qtr = _rows(qtr, int(s[S_NQT]), int(s[S_NEED_QT]), 16)
             if s[S_NEED_SP] > sp.shape[0]:
                 sp = _rows(sp, int(s[S_NSP]), int(s[S_NEED_SP]), 8)
-            i = _decode_kernel(w, i, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
+            i = _decode_kernel(w, i, kc, kt, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
         tent, span, nc, segc, nt, segt, nq, nqt, nsp, nroll, nothers, ncont, nunk = s[S_TENT:S_WORD0].tolist()
         if not tent:
             segc, segt = nc, nt
@@ -652,15 +671,19 @@ class Evt3Decoder:
         # held-back tentative tail: views into this packet's buffers (disjoint from the returned heads)
         self._carry_ev = (ct[segc:nc], cx[segc:nc], cy[segc:nc], cp[segc:nc]) if nc > segc else _NO_CARRY
         self._carry_tr = tr[segt:nt] if nt > segt else _EMPTY_ROWS[TR_SIZE]
-        rows = sp[:nsp]
-        self._open_span = rows[span].copy() if span >= 0 else None
-        s[S_SPAN] = -1
-        quarantine = self._quarantine(q[:nq], qtr[:nqt], rows, n)
+        if span >= 0 or nsp:
+            rows = sp[:nsp]
+            self._open_span = rows[span].copy() if span >= 0 else None
+            s[S_SPAN] = -1
+        else:
+            rows = _EMPTY_ROWS[SP_SIZE]
+            self._open_span = None
+        quarantine = self._quarantine(q[:nq], qtr[:nqt], rows, n) if nq or nqt or nsp else _NO_QUARANTINE
         self._words_seen += n
+        triggers = _trigger_columns(tr[:segt]) if segt else _NO_TRIGGERS
         return Evt3Chunk(
-            ct[:segc], cx[:segc], cy[:segc], cp[:segc], *_trigger_columns(tr[:segt]),
-            quarantine, n, nroll, nothers, ncont, nunk,
-        )  # fmt: skip
+            ct[:segc], cx[:segc], cy[:segc], cp[:segc], *triggers, quarantine, n, nroll, nothers, ncont, nunk
+        )
 
     def flush(self) -> Evt3Chunk:
         """End of stream: return the held-back tentative events and triggers as clean (none refuted)."""
