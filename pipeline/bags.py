@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -43,6 +43,7 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from pipeline.cdr_views import CDR_LE, VIEWS
 from pipeline.errors import BagError, BagTruncatedError
 from schemas.messages import compare_definitions, rig_typestore
 
@@ -504,6 +505,8 @@ class BagReader:
                 "(with metadata.yaml), a .mcap file or a ROS 1 .bag file."
             )
         self.default_typestore = _with_aliases(typestore or rig_typestore())
+        self._own_types = typestore is None  # the default typestore holds our definitions
+        self._views: dict[str, Callable[[bytes], Any]] = {}  # msgtype -> zero-copy view (pipeline.cdr_views)
         self._reader: AnyReader | None = None
         self._salvage: _Salvage | None = None
         self._indexed: _McapIndexed | None = None
@@ -564,7 +567,7 @@ class BagReader:
                         self.path, str(err).splitlines()[0] if str(err) else err)
             return
         self._reader = reader
-        self._check_definitions(reader.connections)
+        self._check_definitions(reader.connections, cdr=reader.is2)
 
     def close(self) -> None:
         """Close the underlying reader."""
@@ -574,8 +577,12 @@ class BagReader:
         self._salvage = None
         self._indexed = None
 
-    def _check_definitions(self, connections: Iterable[Connection]) -> None:
+    def _check_definitions(self, connections: Iterable[Connection], cdr: bool) -> None:
+        """Record (and log) definitions that differ from ours; enable a view for a CDR type that is ours."""
+        differs: set[str] = set()
         for conn in connections:
+            if conn.msgdef.data and conn.msgdef.format.name != "MSG":
+                differs.add(conn.msgtype)  # an IDL definition: not compared, so no view
             if conn.msgtype in self.schema_conflicts or not conn.msgdef.data:
                 continue
             if conn.msgdef.format.name != "MSG":
@@ -589,6 +596,10 @@ class BagReader:
                     conn.msgtype,
                     "; ".join(diffs),
                 )
+        if cdr and self._own_types:
+            types = {c.msgtype for c in connections}
+            self._views = {t: VIEWS[t] for t in types & VIEWS.keys()
+                           if t not in differs and t not in self.schema_conflicts}
 
     @property
     def is_salvage(self) -> bool:
@@ -674,7 +685,11 @@ class BagReader:
             yield BagMessage(topic, msgtype, t_ns, data if raw else salvage.deserialize(data, msgtype))
 
     def deserialize(self, data: bytes, msgtype: str) -> Any:
-        """Deserialise one raw message of `msgtype` with the bag's definitions."""
+        """Deserialise one raw message of `msgtype` with the bag's definitions (a zero-copy view for the
+        high-rate byte-blob types when the bag's definition is ours: `pipeline.cdr_views`)."""
+        view = self._views.get(msgtype)
+        if view is not None and data[:2] == CDR_LE:
+            return view(data)
         if self._salvage is not None:
             return self._salvage.deserialize(data, msgtype)
         if self._indexed is not None:

@@ -13,9 +13,10 @@ import logging
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from dask.distributed import Client, LocalCluster, as_completed
+if TYPE_CHECKING:
+    from dask.distributed import Client, LocalCluster
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +31,10 @@ class TaskResult:
 
 
 def _client(scheduler: str | None, n_workers: int | None) -> tuple[Client, LocalCluster | None]:
+    # imported here, not at module level: dask.distributed takes 0.5 s to import, and every `octo` command
+    # imports this module through the CLI while only `octo batch` needs a cluster
+    from dask.distributed import Client, LocalCluster
+
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
     if address:
         return Client(address), None
@@ -44,6 +49,8 @@ def run_per_sequence(task: Callable[[Any], Any], items: Sequence[Any], scheduler
 
     A task that raises is reported in its TaskResult (type and message), and the other tasks still run.
     """
+    from dask.distributed import as_completed
+
     client, cluster = _client(scheduler, n_workers)
     try:
         futures = {client.submit(task, item, pure=False, key=f"seq-{i}"): i for i, item in enumerate(items)}

@@ -7,6 +7,15 @@ without a valid manifest, or with a schema version this code does not know, is r
 
 Tables are appended in batches and flushed to `part-NNNNN.parquet` files of at most `rows_per_part` rows, so
 memory stays bounded whatever the stream length. Same inputs give byte-identical files (no timestamps inside).
+
+File writes (Parquet parts, NPZ shards) run on one background thread, so that encoding, compression and disk
+I/O (which release the GIL) overlap the stage's own work on a second core; at most `MAX_PENDING_WRITES` are in
+flight (bounded memory), a failed write is raised by the next write call or at commit, and the manifest is
+written (and fsynced) only after every file write has returned. Data files are not fsynced one by one: a
+killed or crashed writer leaves only a `.partial` directory whatever the timing, and the per-file fsync cost
+2 s of the mini decode's 5 s (97 MB of LiDAR shards on this disk); durability across a power cut is the file
+system's. Arrays handed to `TableWriter.append` must not be modified afterwards (as before: pending rows keep
+referring to them); `write_npz` copies what it defers.
 """
 
 from __future__ import annotations
@@ -16,7 +25,9 @@ import io
 import json
 import os
 import shutil
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -32,6 +43,7 @@ from schemas.shards import KNOWN_SCHEMA_VERSIONS, SCHEMA_VERSION
 
 MANIFEST_NAME = "_manifest.json"
 DEFAULT_ROWS_PER_PART = 1_000_000
+MAX_PENDING_WRITES = 8  # background file writes in flight (each at most a part or a shard)
 
 
 def sha256_file(path: Path) -> str:
@@ -52,11 +64,64 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-class TableWriter:
-    """Appends record batches of one stream to Parquet parts of bounded size (zstd, fixed schema)."""
+def _write_file(path: Path, data: bytes | memoryview) -> None:
+    """Write a file inside the staging directory (made atomic as a whole by the commit rename)."""
+    with path.open("wb") as f:
+        f.write(data)
 
-    def __init__(self, directory: Path, schema: pa.Schema, rows_per_part: int) -> None:
+
+def _write_parquet(table: pa.Table, path: Path) -> None:
+    pq.write_table(table, path, compression="zstd", write_statistics=True)
+
+
+def _write_npz(path: Path, compressed: bool, arrays: dict[str, np.ndarray | np.generic]) -> None:
+    buf = io.BytesIO()
+    save: Callable[..., None] = np.savez_compressed if compressed else np.savez
+    save(buf, **arrays)
+    _write_file(path, buf.getbuffer())
+
+
+class BackgroundWrites:
+    """File writes on one background thread, at most `max_pending` in flight; errors surface in the caller.
+
+    `submit` blocks while `max_pending` writes are queued (so memory stays bounded) and raises the error of a
+    write that failed; `wait` blocks until every submitted write is done and raises the first failure.
+    """
+
+    def __init__(self, max_pending: int = MAX_PENDING_WRITES) -> None:
+        self.max_pending = max_pending
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-write")
+        self._pending: deque[Future[None]] = deque()
+
+    def submit(self, fn: Callable[..., None], *args: Any) -> None:
+        """Queue `fn(*args)`."""
+        while self._pending and (self._pending[0].done() or len(self._pending) >= self.max_pending):
+            self._pending.popleft().result()
+        self._pending.append(self._pool.submit(fn, *args))
+
+    def wait(self) -> None:
+        """Block until every queued write is done; raises the first failure."""
+        while self._pending:
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        """Wait for the writes (ignoring their failures: the caller is already failing) and stop the thread."""
+        for future in self._pending:
+            future.exception()
+        self._pending.clear()
+        self._pool.shutdown(wait=True)
+
+
+class TableWriter:
+    """Appends record batches of one stream to Parquet parts of bounded size (zstd, fixed schema).
+
+    `writes`: where the part files are written (a `BackgroundWrites`); None writes them in the caller.
+    """
+
+    def __init__(self, directory: Path, schema: pa.Schema, rows_per_part: int,
+                 writes: BackgroundWrites | None = None) -> None:
         self.directory = directory
+        self.writes = writes
         self.schema = schema
         self.rows_per_part = rows_per_part
         self.rows = 0
@@ -87,7 +152,10 @@ class TableWriter:
         table = pa.concat_tables(self._pending)
         head, rest = table.slice(0, n_rows), table.slice(n_rows)
         name = f"part-{len(self.parts):05d}.parquet"
-        pq.write_table(head, self.directory / name, compression="zstd", write_statistics=True)
+        if self.writes is None:
+            _write_parquet(head, self.directory / name)
+        else:
+            self.writes.submit(_write_parquet, head, self.directory / name)
         self.parts.append(name)
         self.rows += head.num_rows
         self._pending = [rest] if rest.num_rows else []
@@ -137,20 +205,29 @@ class ShardWriter:
         self.warnings: list[str] = []
         self.qa: dict[str, Any] = {}
         self._tables: dict[str, TableWriter] = {}
+        self._writes: BackgroundWrites | None = None
 
     def __enter__(self) -> ShardWriter:
         self.out_dir.parent.mkdir(parents=True, exist_ok=True)
         for stale in self.out_dir.parent.glob(f".{self.out_dir.name}.partial-*"):
             shutil.rmtree(stale, ignore_errors=True)
         self.staging.mkdir()
+        self._writes = BackgroundWrites()
         return self
 
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
+        writes, self._writes = self._writes, None
         if exc_type is None:
-            self._commit()
+            try:
+                self._commit(writes)
+            finally:
+                if writes is not None:
+                    writes.close()
         else:
+            if writes is not None:
+                writes.close()
             shutil.rmtree(self.staging, ignore_errors=True)
 
     @property
@@ -168,7 +245,7 @@ class ShardWriter:
         """The Parquet writer of `stream` (a sub-directory such as ``event_camera_0/cd``), created on first use."""
         if stream not in self._tables:
             self._stream(stream, "parquet")
-            self._tables[stream] = TableWriter(self.staging / stream, schema, self.rows_per_part)
+            self._tables[stream] = TableWriter(self.staging / stream, schema, self.rows_per_part, self._writes)
         return self._tables[stream]
 
     def write_npz(self, stream: str, name: str, compressed: bool = False, **arrays: np.ndarray | np.generic) -> None:
@@ -176,11 +253,21 @@ class ShardWriter:
         rec = self._stream(stream, "npz")
         directory = self.staging / stream
         directory.mkdir(parents=True, exist_ok=True)
-        buf = io.BytesIO()
-        save: Callable[..., None] = np.savez_compressed if compressed else np.savez
-        save(buf, **arrays)
-        _atomic_write_bytes(directory / f"{name}.npz", buf.getvalue())
+        path = directory / f"{name}.npz"
+        if self._writes is None:
+            _write_npz(path, compressed, arrays)
+        elif compressed:  # deflate in the background, on copies (the caller may reuse its buffers)
+            self._writes.submit(_write_npz, path, True, {k: np.array(v, copy=True) for k, v in arrays.items()})
+        else:  # the archive bytes are built here (a copy anyway); only the disk write is deferred
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            self._writes.submit(_write_file, path, buf.getbuffer())
         rec.files.append(f"{name}.npz")
+
+    def wait_for_writes(self) -> None:
+        """Block until every file written so far is on disk (before reading one back from `path`)."""
+        if self._writes is not None:
+            self._writes.wait()
 
     def add_file(self, stream: str, relpath: str, kind: str = "file") -> Path:
         """Register a file that stage code writes itself under the staging directory; returns its path."""
@@ -203,11 +290,13 @@ class ShardWriter:
         """Record a warning in the manifest."""
         self.warnings.append(message)
 
-    def _commit(self) -> None:
+    def _commit(self, writes: BackgroundWrites | None) -> None:
         for name, writer in self._tables.items():
             writer.close()
             rec = self.streams[name]
             rec.files, rec.rows = list(writer.parts), writer.rows
+        if writes is not None:
+            writes.wait()  # every part and shard on disk before the manifest says the output is complete
         manifest = {
             "schema_version": SCHEMA_VERSION,
             "stage": self.stage,

@@ -215,6 +215,7 @@ class EventsRun:
         picks = np.unique(np.linspace(0, n_frames - 1, min(p.qa_samples, n_frames)).round().astype(int))
         frames, times, rgb_idx = [], [], []
         cache: dict[int, np.ndarray] = {}
+        self.shards.wait_for_writes()  # the shards read back below are written in the background
         for i in picks.tolist():
             t_ns, shard, member, rgb = sink.written[i]
             if shard not in cache:
