@@ -1,22 +1,27 @@
 """Decode-stage throughput and memory on simulated bags (2-core friendly).
 
-What it measures (each end-to-end run in its own subprocess, so its peak RSS is that run's alone):
+What it measures (each end-to-end run in its own subprocess, so its peak RSS is that run's alone; "wall" is the
+stage's `run` call, after the imports, so numba's first-call target set-up and pyarrow's pandas import count):
 
 - `stages.decode.stage.run` on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta,
   VectorNav, Ouster time status, GPS, CAN): wall time, bag MB/s, peak RSS -- the memory-bound check (RSS must not grow
   with the recording's length);
-- `stages.decode.stage.run` on a `mini` bag (8 s: 320x240 events, 480x360 HEVC, Ouster 64x1024 packets): wall
-  time, MB/s, peak RSS;
-- on the mini bag's packets: raw bag read MB/s (no deserialisation), EVT3 decode Mev/s of our `Evt3Decoder`
-  beside the `evt3` PyPI decoder on the same packets (best of `--repeat`, warm), and LiDAR scans/s of
-  `OusterScanDecoder` alone and of the stream writer (NPZ + index).
-
+- the decode of a `mini` bag (`--mini DIR`, e.g. data/mini/raw, the 15 s `make run` recording; else an 8 s one is
+  simulated) beside a raw pass over the same bag (`BagReader.messages(raw=True)`, no deserialisation, also in a
+  fresh subprocess): both walls and their ratio (the issue's bound: decode within 3x of the raw read);
+- `--full60 DIR`: a 60 s full-rate recording, decoded beside its raw read, with the real-time factor (recording
+  seconds per wall second; the bound: at least 2x). DIR is `octo simulate --preset full --duration 60
+  --no-camera-pixels` output (Ouster 64x2048 at 10 Hz, VectorNav IMU 400 Hz, GPS, CAN, FLIR meta, event trigger
+  packets; about 3.5 min to simulate), whose two 640x480 event streams this bench rewrites with CD events at
+  `--cd-rate` per camera (default 1 Mev/s, an assumed daytime driving rate for a VGA sensor; run-length rows as
+  in bench_evt3) beside the recording's own triggers, in 1 ms packets, every other message copied raw;
+- on the mini bag's packets: EVT3 decode Mev/s of our `Evt3Decoder` beside the `evt3` PyPI decoder on the same
+  packets (best of `--repeat`, warm), and LiDAR scans/s of `OusterScanDecoder` alone;
 - our pcap reader beside ouster-sdk's `PcapPacketSource` on the OS2-128 fixture repeated 50x, whole datagrams and
   fragmented at MTU 1500 (MB/s; `--pcap-only` runs just this).
 
-Usage: python bench/bench_decode.py [--mini DIR] [--repeat 3] [--pcap-only]
-`--mini` reuses a simulator output directory (`octo simulate --preset mini --duration 8 --seed 0 --out DIR`);
-without it one is generated first (about 1.5 min on 2 cores).
+Usage: python bench/bench_decode.py [--mini DIR] [--full60 DIR] [--cd-rate 1e6] [--repeat 3] [--pcap-only]
+`octo simulate --preset mini --duration 8 --seed 0 --out DIR` makes a mini DIR (about 1.5 min on 2 cores).
 """
 
 from __future__ import annotations
@@ -28,7 +33,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,10 +70,40 @@ def _worker_decode(bag: str, rig: str, out: str) -> None:
     print(json.dumps({"rc": rc, "wall_s": wall, "maxrss_mb": rss_mb}))
 
 
-def _decode_subprocess(sim_dir: Path, out: Path) -> dict:
-    cmd = [sys.executable, __file__, "--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out)]
-    result = subprocess.run(cmd, check=True, capture_output=True, text=True)
+def _worker_raw_read(bag: str) -> None:
+    t0 = time.perf_counter()
+    with BagReader(Path(bag)) as reader:
+        n = sum(1 for _ in reader.messages(raw=True))
+    print(json.dumps({"messages": n, "wall_s": time.perf_counter() - t0, "maxrss_mb": _peak_rss_mb()}))
+
+
+def _subprocess(*args: str) -> dict:
+    result = subprocess.run([sys.executable, __file__, *args], check=True, capture_output=True, text=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def _decode_subprocess(sim_dir: Path, out: Path) -> dict:
+    return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out))
+
+
+def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | None = None) -> list[tuple[str, str]]:
+    """Rows: the decode of `sim_dir`'s bag and a raw read of it, each in a fresh subprocess, and their ratio."""
+    raw = _subprocess("--raw-worker", str(sim_dir / "bag"))
+    dec = _decode_subprocess(sim_dir, out)
+    mb = _bag_bytes(sim_dir / "bag") / 1e6
+    manifest = json.loads((out / "_manifest.json").read_text())
+    streams = manifest["streams"]
+    n_cd = sum(r["counts"].get("cd_events", 0) for r in streams.values())
+    scans = sum(r["counts"].get("scans", 0) for r in streams.values())
+    rows = [(f"raw read, {name} ({mb:.0f} MB, {raw['messages']} messages)",
+             f"{raw['wall_s']:.2f} s, {mb / raw['wall_s']:.0f} MB/s"),
+            (f"decode, {name}",
+             f"{dec['wall_s']:.2f} s, {mb / dec['wall_s']:.0f} MB/s, peak RSS {dec['maxrss_mb']:.0f} MB, "
+             f"{scans / dec['wall_s']:.0f} scans/s and {n_cd / dec['wall_s'] / 1e6:.2f} Mev/s end to end"),
+            (f"decode / raw read, {name}", f"{dec['wall_s'] / raw['wall_s']:.2f}x")]
+    if duration_s is not None:
+        rows.append((f"real-time factor, {name}", f"{duration_s / dec['wall_s']:.2f}x ({duration_s:.0f} s recording)"))
+    return rows
 
 
 def _simulate(preset: str, duration_s: float, out: Path) -> Path:
@@ -146,6 +183,94 @@ def _micro(sim_dir: Path, repeat: int) -> list[tuple[str, str]]:
     return rows
 
 
+def _camera_packets(bag: Path, topic: str) -> tuple[list[tuple[int, bytes]], int, int]:
+    """(log time ns, EVT3 bytes) of a topic's EventPackets in seq order, and the sensor width, height."""
+    rows, size = [], (0, 0)
+    with BagReader(bag) as reader:
+        for msg in reader.messages([topic], raw=False):
+            rows.append((int(msg.data.seq), msg.log_time_ns, np.asarray(msg.data.events).tobytes()))
+            size = (int(msg.data.width), int(msg.data.height))
+    return [(t, b) for _, t, b in sorted(rows)], *size
+
+
+def _cd_packets(bag: Path, topic: str, rate_ev_per_s: float, seed: int) -> Iterator[tuple[int, Any]]:
+    """(log time ns, EventPacket) of `topic`'s stream rewritten with CD events at `rate_ev_per_s` beside its own
+    triggers, 1 ms packets, in time order; log times follow the original packets' sensor -> record time fit."""
+    sys.path.insert(0, str(REPO_ROOT / "bench"))
+    from bench_evt3 import synthetic_events
+
+    from schemas.messages import rig_typestore
+    from stages.decode.codecs.evt3 import Evt3Decoder
+    from stages.simulate.evt3_encoder import encode_evt3, split_packets, word_times_us
+    from stages.simulate.messages import MessageFactory
+
+    packets, width, height = _camera_packets(bag, topic)
+    dec = Evt3Decoder(width, height)
+    chunks = []
+    fit_t, fit_log = [], []
+    for log_ns, data in packets:
+        chunk = dec.feed(data)
+        chunks.append(chunk)
+        if chunk.trig_t_us.size:
+            fit_t.append(int(chunk.trig_t_us[-1]))
+            fit_log.append(log_ns)
+    chunks.append(dec.flush())
+    tt, te, ti = (np.concatenate([getattr(c, f) for c in chunks]) for f in ("trig_t_us", "trig_edge", "trig_id"))
+    slope, offset = np.polyfit(np.array(fit_t, dtype=float), np.array(fit_log, dtype=float), 1)
+    msgs = MessageFactory(rig_typestore())
+    name = topic.strip("/").split("/")[0]
+    seq, last_us = 0, None
+    for a in range(int(tt[0]), int(tt[-1]), 1_000_000):
+        b = min(a + 1_000_000, int(tt[-1]) + 1)
+        t, x, y, p = synthetic_events(int(rate_ev_per_s * (b - a) / 1e6), seed + seq, a, width, height,
+                                      rate_ev_per_s)[:4]
+        keep = t < b
+        sel = (tt >= a) & (tt < b)
+        words = encode_evt3(t[keep], x[keep], y[keep], p[keep], tt[sel], te[sel], ti[sel], t_from_us=last_us)
+        wt = word_times_us(words)
+        wt += round((a - int(wt[0])) / 2**24) * 2**24  # word_times_us counts from its first TIME_HIGH's epoch
+        last_us = int(wt[-1])
+        parts = split_packets(words, wt, 1000)
+        ends = np.cumsum([pk.size for pk in parts]) - 1
+        for pkt, end in zip(parts, ends.tolist(), strict=True):
+            log_ns = int(slope * wt[end] + offset)
+            header = msgs.header(log_ns - 200_000, name)
+            yield log_ns, msgs.event_packet(header, width, height, seq, pkt)
+            seq += 1
+
+
+def _tagged(topic: str, items: Iterator[tuple[int, Any]]) -> Iterator[tuple[int, str, Any]]:
+    for t_ns, msg in items:
+        yield t_ns, topic, msg
+
+
+def _with_cd_events(src: Path, out: Path, rate_ev_per_s: float) -> Path:
+    """A copy of simulator output `src` (bag + rig) whose event streams carry CD events (see the module doc)."""
+    import heapq
+    import shutil
+
+    from pipeline.bags import BagWriter
+
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(src / "rig", out / "rig")
+    with BagReader(src / "bag") as reader:
+        topics = {t: s.msgtype for t, s in reader.topics.items()}
+    event_topics = sorted(t for t, m in topics.items() if m == "event_camera_msgs/msg/EventPacket")
+    with BagWriter(out / "bag") as bag, BagReader(src / "bag") as reader:
+        for topic, msgtype in sorted(topics.items()):
+            bag.add_topic(topic, msgtype)
+        copied = ((m.log_time_ns, m.topic, m.data) for m in reader.messages(
+            [t for t in topics if t not in event_topics], raw=True))
+        streams = [_tagged(topic, _cd_packets(src / "bag", topic, rate_ev_per_s, 7 * i))
+                   for i, topic in enumerate(event_topics)]
+        for t_ns, topic, payload in heapq.merge(copied, *streams, key=lambda item: item[0]):
+            if isinstance(payload, bytes):
+                bag.write_raw(topic, t_ns, payload)
+            else:
+                bag.write(topic, t_ns, payload)
+    return out
+
+
 def _fragmented(payloads: list[bytes], mtu: int = 1500) -> bytes:
     """A nanosecond big-endian Ethernet pcap, each UDP datagram fragmented at `mtu` (as off a NIC)."""
     import struct
@@ -201,12 +326,19 @@ def _pcap_readers(repeat: int, copies: int = 50) -> list[tuple[str, str]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--mini", type=Path, default=None, help="existing simulator output of the mini preset")
+    parser.add_argument("--full60", type=Path, default=None,
+                        help="existing `--preset full --duration 60 --no-camera-pixels` simulator output")
+    parser.add_argument("--cd-rate", type=float, default=1e6, help="CD events per second per event camera (full60)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--pcap-only", action="store_true", help="only our pcap reader vs ouster-sdk's")
     parser.add_argument("--worker", nargs=3, metavar=("BAG", "RIG", "OUT"), help=argparse.SUPPRESS)
+    parser.add_argument("--raw-worker", metavar="BAG", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         _worker_decode(*args.worker)
+        return
+    if args.raw_worker:
+        _worker_raw_read(args.raw_worker)
         return
     rows: list[tuple[str, str]] = _pcap_readers(args.repeat)
     if args.pcap_only:
@@ -221,14 +353,13 @@ def main() -> None:
             mb = _bag_bytes(sim / "bag") / 1e6
             rows.append((f"decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
                          f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB"))
-        r = _decode_subprocess(mini, tmp_dir / "out_mini")
-        mb = _bag_bytes(mini / "bag") / 1e6
-        manifest = json.loads((tmp_dir / "out_mini" / "_manifest.json").read_text())
-        scans = manifest["streams"]["lidar"]["counts"]["scans"]
-        n_cd = manifest["streams"]["event_camera_0"]["counts"]["cd_events"]
-        rows.append((f"decode, mini 8 s bag ({mb:.1f} MB)",
-                     f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB, "
-                     f"{scans / r['wall_s']:.0f} scans/s and {n_cd / r['wall_s'] / 1e6:.2f} Mev/s end to end"))
+        rows += _decode_beside_raw("mini bag", mini, tmp_dir / "out_mini")
+        if args.full60 is not None:
+            t0 = time.perf_counter()
+            full = _with_cd_events(args.full60, tmp_dir / "full60_cd", args.cd_rate)
+            rows.append((f"full60 bag with CD events at {args.cd_rate / 1e6:g} Mev/s per camera: written",
+                         f"{time.perf_counter() - t0:.0f} s"))
+            rows += _decode_beside_raw("full60 bag", full, tmp_dir / "out_full60", duration_s=60.0)
         rows += _micro(mini, args.repeat)
     _print(rows)
 

@@ -45,22 +45,24 @@ FIXTURE = REPO_ROOT.parent / "shared" / "fixtures" / "evt3_ros2_db3_hd_trigger"
 EVENT_PACKET_MSG = REPO_ROOT / "schemas" / "msg" / "event_camera_msgs" / "msg" / "EventPacket.msg"
 
 
-def synthetic_events(n_events: int, seed: int = 0) -> tuple[np.ndarray, ...]:
-    """~n_events time-sorted CD events in row runs (t_us, x, y, p) plus 2000 triggers (t_us, edge, id)."""
+def synthetic_events(n_events: int, seed: int = 0, t0_us: int = T0_US, width: int = WIDTH, height: int = HEIGHT,
+                     rate_ev_per_s: float = RATE_EV_PER_S) -> tuple[np.ndarray, ...]:
+    """~n_events time-sorted CD events in row runs from t0_us at rate_ev_per_s (t_us, x, y, p) plus 2000
+    triggers over the same span (t_us, edge, id)."""
     rng = np.random.default_rng(seed)
     n_bursts = int(n_events / 2.86)  # mean run length of the geometric(0.35) runs below
-    t1_us = T0_US + int(n_events / RATE_EV_PER_S * 1e6)
-    t_b = np.sort(rng.integers(T0_US, t1_us, n_bursts))
+    t1_us = t0_us + int(n_events / rate_ev_per_s * 1e6)
+    t_b = np.sort(rng.integers(t0_us, t1_us, n_bursts))
     length = rng.geometric(0.35, n_bursts)
     burst = np.repeat(np.arange(n_bursts), length)
     cum = np.cumsum(rng.integers(1, 4, burst.size))
     first = np.repeat(np.cumsum(length) - length, length)
-    x = rng.integers(0, WIDTH - 40, n_bursts)[burst] + cum - cum[first]
-    keep = x < WIDTH
+    x = rng.integers(0, width - 40, n_bursts)[burst] + cum - cum[first]
+    keep = x < width
     t = t_b[burst][keep]
-    y = rng.integers(0, HEIGHT, n_bursts)[burst][keep].astype(np.uint16)
+    y = rng.integers(0, height, n_bursts)[burst][keep].astype(np.uint16)
     p = rng.integers(0, 2, n_bursts)[burst][keep].astype(np.uint8)
-    tt = np.sort(rng.integers(T0_US, t1_us, 2000))
+    tt = np.sort(rng.integers(t0_us, t1_us, 2000))
     return t, x[keep].astype(np.uint16), y, p, tt, rng.integers(0, 2, 2000), rng.integers(0, 16, 2000)
 
 

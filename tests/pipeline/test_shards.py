@@ -142,3 +142,33 @@ def test_manifest_carries_hashes_of_its_inputs(tmp_path: Path) -> None:
     assert first["decoded"] != second["decoded"] and first["file"] != second["file"]
     with pytest.raises(ShardError, match="does not exist"):
         _write(tmp_path / "x", inputs={"missing": tmp_path / "missing"})
+
+
+def test_background_writes_raise_in_the_caller_and_stay_bounded() -> None:
+    from pipeline.shards import BackgroundWrites
+
+    writes = BackgroundWrites(max_pending=2)
+    done: list[int] = []
+    for i in range(5):
+        writes.submit(done.append, i)
+        assert len(writes._pending) <= 2
+    writes.wait()
+    assert done == [0, 1, 2, 3, 4]  # one thread: in submission order
+
+    def fail() -> None:
+        raise OSError("disk full")
+
+    writes.submit(fail)
+    with pytest.raises(OSError, match="disk full"):
+        writes.wait()
+    writes.close()
+
+
+def test_a_failed_background_write_fails_the_commit(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(OSError), ShardWriter(out, "test", {}) as w:
+        w.write_npz("scan", "000000", a=np.zeros(3))
+        (w.path / "scan" / "000001.npz").mkdir()  # the background write of the next shard cannot open its file
+        w.write_npz("scan", "000001", a=np.zeros(3))  # returns: the failure surfaces at commit
+    with pytest.raises(ShardError):
+        open_shards(out)
