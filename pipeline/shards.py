@@ -260,7 +260,8 @@ class ShardWriter:
             self._writes.submit(_write_npz, path, True, {k: np.array(v, copy=True) for k, v in arrays.items()})
         else:  # the archive bytes are built here (a copy anyway); only the disk write is deferred
             buf = io.BytesIO()
-            np.savez(buf, **arrays)
+            save: Callable[..., None] = np.savez
+            save(buf, **arrays)
             self._writes.submit(_write_file, path, buf.getbuffer())
         rec.files.append(f"{name}.npz")
 

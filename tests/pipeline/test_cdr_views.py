@@ -72,7 +72,7 @@ def test_every_truncation_raises_value_error() -> None:
 def test_a_string_without_its_nul_raises() -> None:
     data = bytearray(STORE.serialize_cdr(_event_packet("event_camera_0", "evt3", 4, 1), EVENT_PACKET))
     data[4 + 12 + len("event_camera_0")] = ord("x")  # the frame_id's terminating NUL
-    with pytest.raises(ValueError, match="header.frame_id"):
+    with pytest.raises(ValueError, match=r"header\.frame_id"):
         event_packet(bytes(data))
 
 

@@ -680,10 +680,9 @@ class Evt3Decoder:
             self._open_span = None
         quarantine = self._quarantine(q[:nq], qtr[:nqt], rows, n) if nq or nqt or nsp else _NO_QUARANTINE
         self._words_seen += n
-        triggers = _trigger_columns(tr[:segt]) if segt else _NO_TRIGGERS
-        return Evt3Chunk(
-            ct[:segc], cx[:segc], cy[:segc], cp[:segc], *triggers, quarantine, n, nroll, nothers, ncont, nunk
-        )
+        trig_t, trig_edge, trig_id = _trigger_columns(tr[:segt]) if segt else _NO_TRIGGERS
+        return Evt3Chunk(ct[:segc], cx[:segc], cy[:segc], cp[:segc], trig_t, trig_edge, trig_id, quarantine, n, nroll,
+                         nothers, ncont, nunk)
 
     def flush(self) -> Evt3Chunk:
         """End of stream: return the held-back tentative events and triggers as clean (none refuted)."""
