@@ -7,14 +7,15 @@ Data sets:
 - fixture: the real IMX636 ROS 2 bag in ../shared/fixtures/evt3_ros2_db3_hd_trigger (105 EventPackets,
   82,469 events, many TIME_HIGH/OTHERS words), if present.
 
-Timing: both decoders are warmed up (numba compile or cache load excluded) and timed in one process, best
-of N, alternating ours/evt3 within every repetition (each goes first as often), on (a) the whole stream in
-one call and (b) its packets fed in order to one stateful decoder. Alternating matters on a shared VM:
-timing each decoder in its own process minutes apart let the host's load swing a ratio by +-25 %. Memory:
+Timing: both decoders are warmed up (numba compile or cache load excluded) and timed in one process,
+alternating ours/evt3 within every repetition (each goes first as often), on (a) the whole stream in one call
+and (b) its packets fed in order to one stateful decoder. Mev/s and MB/s are from the best repetition; "vs
+evt3" is the median over repetitions of evt3's time / ours in that repetition, which cancels the host's load
+drifting between repetitions (timing each decoder in its own process minutes apart swung ratios by +-25 %). Memory:
 each decoder then runs once more in its own subprocess, so `ru_maxrss` is its own peak; "+decode MiB" is
 the peak RSS growth there.
 
-Usage: python bench/bench_evt3.py [--events 5000000] [--repeat 5]   (about 20 s on 2 cores)
+Usage: python bench/bench_evt3.py [--events 5000000] [--repeat 15]   (about 40 s on 2 cores)
 """
 
 from __future__ import annotations
@@ -124,11 +125,12 @@ _RUNS = {"ours": _decode_ours, "evt3": _decode_evt3}
 
 
 def _time_worker(path: str, repeat: int) -> dict:
-    """Best-of-`repeat` seconds per (decoder, mode), the decoders alternating within each repetition."""
+    """Per (decoder, mode): best-of-`repeat` seconds, and the per-repetition times (the decoders alternate
+    within each repetition, so one repetition's pair saw the same machine load)."""
     inputs = {mode: _packets(path, mode) for mode in ("buffer", "packets")}
     for run in _RUNS.values():
         run([inputs["buffer"][0][:20_000]])  # warm-up: numba compile or cache load, first-call costs
-    best: dict[str, float] = {}
+    times: dict[str, list[float]] = {}
     checks: dict[str, int] = {}
     order = list(_RUNS.items())
     for _ in range(repeat):
@@ -137,10 +139,9 @@ def _time_worker(path: str, repeat: int) -> dict:
             for decoder, run in order:
                 t0 = time.perf_counter()
                 checks[f"{decoder}/{mode}"] = run(packets)
-                key = f"{decoder}/{mode}"
-                best[key] = min(best.get(key, float("inf")), time.perf_counter() - t0)
+                times.setdefault(f"{decoder}/{mode}", []).append(time.perf_counter() - t0)
     n_packets = {mode: len(p) for mode, p in inputs.items()}
-    return dict(best_s=best, check=checks, n_packets=n_packets)
+    return dict(times_s=times, check=checks, n_packets=n_packets)
 
 
 def _memory_worker(decoder: str, mode: str, path: str) -> dict:
@@ -165,13 +166,14 @@ def _table(name: str, meta: dict, path: str, repeat: int) -> None:
     head = ("decoder", "input", "Mev/s", "MB/s", "vs evt3", "peak RSS MiB", "+decode MiB")
     print(f"{head[0]:<8} {head[1]:<20} {head[2]:>7} {head[3]:>7} {head[4]:>8} {head[5]:>13} {head[6]:>12}")
     for mode in ("buffer", "packets"):
+        theirs = np.array(timing["times_s"][f"evt3/{mode}"])
         for decoder in _RUNS:
             mem = _run_json(["--memory", decoder, mode, path])
-            best_s = timing["best_s"][f"{decoder}/{mode}"]
+            times = np.array(timing["times_s"][f"{decoder}/{mode}"])
             label = "1 buffer" if mode == "buffer" else f"{timing['n_packets'][mode]} packets"
             print(
-                f"{decoder:<8} {label:<20} {n_cd / best_s / 1e6:7.1f} {mb / best_s:7.1f} "
-                f"{timing['best_s'][f'evt3/{mode}'] / best_s:8.2f} {mem['peak_kb'] / 1024:13.0f} "
+                f"{decoder:<8} {label:<20} {n_cd / times.min() / 1e6:7.1f} {mb / times.min():7.1f} "
+                f"{np.median(theirs / times):8.2f} {mem['peak_kb'] / 1024:13.0f} "
                 f"{(mem['peak_kb'] - mem['base_kb']) / 1024:12.0f}"
             )
     if len(set(timing["check"].values())) != 1:
@@ -182,7 +184,7 @@ def _table(name: str, meta: dict, path: str, repeat: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--events", type=int, default=5_000_000)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--prepare", nargs=2, metavar=("DATASET", "FILE"), help=argparse.SUPPRESS)
     ap.add_argument("--time", metavar="FILE", help=argparse.SUPPRESS)
     ap.add_argument("--memory", nargs=3, metavar=("DECODER", "MODE", "FILE"), help=argparse.SUPPRESS)

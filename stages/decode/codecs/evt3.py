@@ -208,17 +208,19 @@ def _put_q(q, nq, sp, ok, tc, qtime, qreason, qspan, x, y, p):
 
 
 @njit(cache=True)
-def _decode_kernel(words, i0, kc, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
+def _decode_kernel(words, i0, kc, seg0, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
     """One pass over words[i0:] into preallocated outputs; returns the index reached (< len: out of room).
 
-    i0 == 0 starts a packet: its counters restart, after the kc events / kt triggers carried in ct.. / tr
-    (the previous packet's tentative tail), with span row 0 open when s[S_SPAN] >= 0.
+    i0 == 0 starts a packet: its counters restart; events are written from ct.. index kc on, after the
+    previous packet's tentative tail at [seg0, kc), triggers after the kt carried ones in tr; span row 0 is
+    open when s[S_SPAN] >= 0.
     """
     n = words.shape[0]
     if i0 == 0:
         s[S_NC] = kc
+        s[S_SEGC] = seg0
         s[S_NT] = kt
-        s[S_SEGC] = s[S_SEGT] = s[S_NQ] = s[S_NQT] = 0
+        s[S_SEGT] = s[S_NQ] = s[S_NQT] = 0
         s[S_NROLL] = s[S_NOTHERS] = s[S_NCONT] = s[S_NUNK] = 0
         s[S_NSP] = 1 if s[S_SPAN] >= 0 else 0
     width = s[S_WIDTH]
@@ -263,7 +265,81 @@ def _decode_kernel(words, i0, kc, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
     ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
     y_ok = ey < height
     stop = n  # the word reached: n, or the word that found an output full (not consumed)
-    for i in range(i0, n):
+    i = i0
+    while i < n:
+        # Fast loop: the words of a locked, clean stream, touching only the state they change (a loop over
+        # few variables keeps them in registers: 20 % faster on the real IMX636 bag). Any other word -- an
+        # event that is not clean or finds its output full, a corrupt TIME_HIGH, a trigger, an unknown code --
+        # leaves it for the general handling below, which decides everything. Indices are cast to unsigned
+        # here: numba then skips its negative-index wrap-around on every load and store (another 14 %).
+        while locked and i < n:
+            w = np.int64(words[np.uint64(i)])
+            c = w >> 12
+            if c == 2:  # ADDR_X
+                xx = w & 0x7FF
+                if not (ok and xx < width and y_ok and nc < cap_c):
+                    break
+                ct[np.uint64(nc)] = tc
+                cx[np.uint64(nc)] = xx
+                cy[np.uint64(nc)] = ey
+                cp[np.uint64(nc)] = (w >> 11) & 1
+                nc += 1
+                tlast = tc
+            elif c == 6:  # TIME_LOW
+                low = w & 0xFFF
+                tc = (th << 12) | low
+                ok = tc >= tlast
+                if not ok:
+                    qreason, qtime, qspan = REASON_TIME_BACKWARD, tc, -1
+            elif c == 0:  # ADDR_Y
+                ey = w & 0x7FF
+                sys_type = (w >> 11) & 1
+                y_ok = ey < height
+            elif c == 4 or c == 5:  # VECT_12 / VECT_8
+                nbits = 12 if c == 4 else 8
+                if not (ok and y_ok and base + nbits <= width and nc + 12 <= cap_c):
+                    break
+                m = w & (0xFFF if c == 4 else 0xFF)
+                for j in range(nbits):  # branch-free: write every slot, advance on set bits
+                    ct[np.uint64(nc)] = tc
+                    cx[np.uint64(nc)] = base + j
+                    cy[np.uint64(nc)] = ey
+                    cp[np.uint64(nc)] = pol
+                    nc += (m >> j) & 1
+                tlast = tc
+                base += nbits
+            elif c == 3:  # VECT_BASE_X
+                base = w & 0x7FF
+                pol = (w >> 11) & 1
+            elif c == 8:  # TIME_HIGH: a repeat or a genuine advance; a corruption goes to the general path
+                v = w & 0xFFF
+                d = (v - th) & 0xFFF
+                if d == 0:
+                    tent = 0
+                elif d <= max_jump:
+                    segc = nc
+                    segt = nt
+                    tlast_seg = tlast
+                    segword = word0 + i
+                    ref = th
+                    if (th & 0xFFF) + d > 0xFFF:
+                        nroll += 1
+                    th += d
+                    th_raw = v
+                    tent = 1
+                    low = 0
+                    ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
+                else:
+                    break
+            elif c == 14:  # OTHERS
+                nothers += 1
+            elif c == 7 or c == 15:  # CONTINUED_4 / CONTINUED_12
+                ncont += 1
+            else:
+                break
+            i += 1
+        if i >= n:
+            break
         w = np.int64(words[i])
         c = w >> 12
         if c == 2:  # ADDR_X
@@ -474,6 +550,7 @@ def _decode_kernel(words, i0, kc, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
             ncont += 1
         else:
             nunk += 1
+        i += 1
     s[S_TH] = th
     s[S_TH_RAW] = th_raw
     s[S_LOW] = low
@@ -539,7 +616,9 @@ def _trigger_columns(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 _I64, _I32, _U16, _U8 = (_EMPTY[np.dtype(d)] for d in (np.int64, np.int32, np.uint16, np.uint8))
-_NO_CARRY = (_I64, _U16, _U16, _U8)
+_NO_TRIGGER_ROWS = _EMPTY_ROWS[TR_SIZE]
+_NO_QUARANTINE_ROWS = (_EMPTY_ROWS[Q_SIZE], _EMPTY_ROWS[QT_SIZE], _EMPTY_ROWS[SP_SIZE])
+ARENA_EVENTS = 1 << 18  # events per output arena (3.75 MiB); see Evt3Decoder.feed
 _NO_TRIGGERS = (_I64, _U8, _U8)
 _NO_QUARANTINE = Evt3Quarantine(_I64, _U16, _U16, _U8, _U8, _I32, _I64, _U8, _U8, _U8, _I32, ())
 
@@ -612,7 +691,12 @@ class Evt3Decoder:
         self._open_span: np.ndarray | None = np.array(
             [0, -1, REASON_BEFORE_FIRST_TIME_HIGH, -1, -1, 0, 0], dtype=np.int64
         )
-        self._carry_ev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = _NO_CARRY
+        # Clean events are written into an append-only arena and returned as views of it, so a packet costs no
+        # allocation (a third of the per-packet time at 1 ms packets). A full arena is replaced by a new one,
+        # never overwritten: the views handed out keep the old one alive until their owners drop them.
+        # [head, pos) holds the tentative tail carried to the next packet.
+        self._arena = [np.empty(0, dtype=d) for d in (np.int64, np.uint16, np.uint16, np.uint8)]
+        self._head = self._pos = 0
         self._carry_tr = _EMPTY_ROWS[TR_SIZE]
         self._words_seen = 0
 
@@ -632,29 +716,33 @@ class Evt3Decoder:
         Raises Evt3FormatError (state untouched) for an odd byte count. Events after the packet's last
         unconfirmed TIME_HIGH advance are returned by the next feed/flush (lag-one confirmation).
         """
-        w = _as_words(words)
+        if type(words) is bytes and not len(words) & 1:  # what a bag delivers: skip the general conversion
+            w = np.frombuffer(words, np.uint16)
+        else:
+            w = _as_words(words)
         n = w.shape[0]
         s = self._s
-        carry_t, carry_x, carry_y, carry_p = self._carry_ev
-        kc = carry_t.shape[0]
+        start, pos = self._head, self._pos
+        ev = self._arena
+        if pos + n + 16 > ev[0].shape[0]:  # room for one event per word; VECT words may ask for more below
+            ev = self._new_arena(start, pos, pos - start + n + 16)
+            start, pos = 0, pos - start
         kt = self._carry_tr.shape[0]
-        cap = n + kc + 16
-        ev = [np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.uint16), np.empty(cap, dtype=np.uint16),
-              np.empty(cap, dtype=np.uint8)]  # fmt: skip
-        if kc:
-            ev[0][:kc], ev[1][:kc], ev[2][:kc], ev[3][:kc] = carry_t, carry_x, carry_y, carry_p
-        tr = _rows(self._carry_tr, kt, kt, 16) if kt else _EMPTY_ROWS[TR_SIZE]
-        q, qtr, sp = _EMPTY_ROWS[Q_SIZE], _EMPTY_ROWS[QT_SIZE], _EMPTY_ROWS[SP_SIZE]
+        tr = _rows(self._carry_tr, kt, kt, 16) if kt else _NO_TRIGGER_ROWS
+        q, qtr, sp = _NO_QUARANTINE_ROWS
         if self._open_span is not None:
             sp = np.zeros((8, SP_SIZE), dtype=np.int64)
             sp[0] = self._open_span
             sp[0, SP_NEV] = sp[0, SP_NTRIG] = 0
             s[S_SPAN] = 0
-        i = _decode_kernel(w, 0, kc, kt, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
+        i = _decode_kernel(w, 0, pos, start, kt, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
         while i < n:  # out of room: grow what the kernel asked for and go on from word i
-            if s[S_NEED_C] > ev[0].shape[0]:
-                used, cap = int(s[S_NC]), max(2 * ev[0].shape[0], int(s[S_NEED_C]))
-                ev = [np.concatenate([a[:used], np.empty(cap - used, dtype=a.dtype)]) for a in ev]
+            if s[S_NEED_C] > ev[0].shape[0]:  # this packet's events so far move to a larger arena
+                stop = int(s[S_NC])
+                ev = self._new_arena(start, stop, 2 * (int(s[S_NEED_C]) - start + n - i))
+                s[S_NC] -= start
+                s[S_SEGC] -= start
+                start = 0
             if s[S_NEED_T] > tr.shape[0]:
                 tr = _rows(tr, int(s[S_NT]), int(s[S_NEED_T]), 16)
             if s[S_NEED_Q] > q.shape[0]:
@@ -663,13 +751,12 @@ class Evt3Decoder:
                 qtr = _rows(qtr, int(s[S_NQT]), int(s[S_NEED_QT]), 16)
             if s[S_NEED_SP] > sp.shape[0]:
                 sp = _rows(sp, int(s[S_NSP]), int(s[S_NEED_SP]), 8)
-            i = _decode_kernel(w, i, kc, kt, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
+            i = _decode_kernel(w, i, pos, start, kt, s, *ev, tr, q, qtr, sp)  # type: ignore[call-arg]
         tent, span, nc, segc, nt, segt, nq, nqt, nsp, nroll, nothers, ncont, nunk = s[S_TENT:S_WORD0].tolist()
         if not tent:
             segc, segt = nc, nt
         ct, cx, cy, cp = ev
-        # held-back tentative tail: views into this packet's buffers (disjoint from the returned heads)
-        self._carry_ev = (ct[segc:nc], cx[segc:nc], cy[segc:nc], cp[segc:nc]) if nc > segc else _NO_CARRY
+        self._head, self._pos = segc, nc  # the held-back tentative tail stays in the arena
         self._carry_tr = tr[segt:nt] if nt > segt else _EMPTY_ROWS[TR_SIZE]
         if span >= 0 or nsp:
             rows = sp[:nsp]
@@ -681,13 +768,23 @@ class Evt3Decoder:
         quarantine = self._quarantine(q[:nq], qtr[:nqt], rows, n) if nq or nqt or nsp else _NO_QUARANTINE
         self._words_seen += n
         trig_t, trig_edge, trig_id = _trigger_columns(tr[:segt]) if segt else _NO_TRIGGERS
-        return Evt3Chunk(ct[:segc], cx[:segc], cy[:segc], cp[:segc], trig_t, trig_edge, trig_id, quarantine, n, nroll,
-                         nothers, ncont, nunk)
+        return Evt3Chunk(ct[start:segc], cx[start:segc], cy[start:segc], cp[start:segc], trig_t, trig_edge, trig_id,
+                         quarantine, n, nroll, nothers, ncont, nunk)
+
+    def _new_arena(self, start: int, stop: int, need: int) -> list[np.ndarray]:
+        """A fresh arena for at least `need` events, holding the current one's [start, stop) at its start."""
+        cap = max(ARENA_EVENTS, need)
+        new = [np.empty(cap, dtype=a.dtype) for a in self._arena]
+        for a, b in zip(new, self._arena, strict=True):
+            a[:stop - start] = b[start:stop]
+        self._arena = new
+        return new
 
     def flush(self) -> Evt3Chunk:
         """End of stream: return the held-back tentative events and triggers as clean (none refuted)."""
-        ev, trig = self._carry_ev, self._carry_tr
-        self._carry_ev = _NO_CARRY
+        ev = [a[self._head:self._pos] for a in self._arena]
+        self._head = self._pos
+        trig = self._carry_tr
         self._carry_tr = _EMPTY_ROWS[TR_SIZE]
         self._s[S_TENT] = 0
         self._s[S_TLAST_SEG] = self._s[S_TLAST]
