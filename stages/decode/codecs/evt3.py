@@ -782,13 +782,15 @@ class Evt3Decoder:
 
     def flush(self) -> Evt3Chunk:
         """End of stream: return the held-back tentative events and triggers as clean (none refuted)."""
-        ev = [a[self._head:self._pos] for a in self._arena]
-        self._head = self._pos
-        trig = self._carry_tr
+        head, pos = self._head, self._pos
+        ct, cx, cy, cp = self._arena
+        self._head = pos
+        trig_t, trig_edge, trig_id = _trigger_columns(self._carry_tr)
         self._carry_tr = _EMPTY_ROWS[TR_SIZE]
         self._s[S_TENT] = 0
         self._s[S_TLAST_SEG] = self._s[S_TLAST]
-        return Evt3Chunk(*ev, *_trigger_columns(trig), _NO_QUARANTINE, 0, 0, 0, 0, 0)
+        return Evt3Chunk(ct[head:pos], cx[head:pos], cy[head:pos], cp[head:pos], trig_t, trig_edge, trig_id,
+                         _NO_QUARANTINE, 0, 0, 0, 0, 0)
 
     def _quarantine(self, q: np.ndarray, qtr: np.ndarray, rows: np.ndarray, n: int) -> Evt3Quarantine:
         if q.shape[0] == 0 and qtr.shape[0] == 0 and rows.shape[0] == 0:
