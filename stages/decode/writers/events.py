@@ -146,8 +146,8 @@ class EventCameraStream:
             self.log.skip("malformed", index, str(err))
             self.packets.add((*row, PACKET_MALFORMED, 0, 0, 0, -1, -1))
             return
-        n_q = self._take(chunk, index)
         first, last = _time_span(chunk)
+        n_q = self._take(chunk, index, first, last)
         self.packets.add((*row, PACKET_OK, int(chunk.t_us.size), int(chunk.trig_t_us.size), n_q, first, last))
 
     def skip(self, topic: str, index: int, log_time_ns: int, reason: str, detail: str) -> None:
@@ -176,14 +176,18 @@ class EventCameraStream:
             raise EventStreamError(f"{self.log.topic}: EventPacket {index}: {err}") from None
         return self._decoder
 
-    def _take(self, chunk: Evt3Chunk, packet: int) -> int:
-        """Queue a chunk's clean and quarantined rows; returns the number quarantined."""
-        self.cd.add(t_us=chunk.t_us, x=chunk.x, y=chunk.y, p=chunk.p)
-        self.trigger.add(t_us=chunk.trig_t_us, edge=chunk.trig_edge, id=chunk.trig_id)
-        for key, n in (("rollovers", chunk.n_rollovers), ("others", chunk.n_others),
-                       ("continued", chunk.n_continued), ("unknown", chunk.n_unknown)):
-            self._words[key] += n
-        first, last = _time_span(chunk)
+    def _take(self, chunk: Evt3Chunk, packet: int, first: int, last: int) -> int:
+        """Queue a chunk's clean and quarantined rows (`first`, `last`: its clean time span, `_time_span`);
+        returns the number quarantined."""
+        if chunk.t_us.size:
+            self.cd.add(t_us=chunk.t_us, x=chunk.x, y=chunk.y, p=chunk.p)
+        if chunk.trig_t_us.size:
+            self.trigger.add(t_us=chunk.trig_t_us, edge=chunk.trig_edge, id=chunk.trig_id)
+        words = self._words
+        words["rollovers"] += chunk.n_rollovers
+        words["others"] += chunk.n_others
+        words["continued"] += chunk.n_continued
+        words["unknown"] += chunk.n_unknown
         if first >= 0:
             self._t_range[0] = first if self._t_range[0] < 0 else self._t_range[0]
             self._t_range[1] = max(self._t_range[1], last)
@@ -217,7 +221,7 @@ class EventCameraStream:
         tail = (0, 0)
         if self._decoder is not None:
             chunk = self._decoder.flush()
-            self._take(chunk, -1)
+            self._take(chunk, -1, *_time_span(chunk))
             tail = (int(chunk.t_us.size), int(chunk.trig_t_us.size))
         for rec in self._spans.values():
             self.spans_table.add(rec.row_tuple())
@@ -247,10 +251,12 @@ class EventCameraStream:
 
 def _time_span(chunk: Evt3Chunk) -> tuple[int, int]:
     """First and last clean time (CD or trigger) of a chunk, µs; (-1, -1) when it has none."""
-    ends = [a for a in (chunk.t_us, chunk.trig_t_us) if a.size]
-    if not ends:
-        return -1, -1
-    return min(int(a[0]) for a in ends), max(int(a[-1]) for a in ends)
+    t, trig = chunk.t_us, chunk.trig_t_us
+    if not trig.size:
+        return (int(t[0]), int(t[-1])) if t.size else (-1, -1)
+    if not t.size:
+        return int(trig[0]), int(trig[-1])
+    return min(int(t[0]), int(trig[0])), max(int(t[-1]), int(trig[-1]))
 
 
 def _spans_range(spans: list[_Span]) -> list[int] | None:
