@@ -36,8 +36,8 @@ from stages.odometry.layout import (
 from stages.odometry.points import ScanGeometry
 from stages.odometry.trajectory import Trajectory
 
-__all__ = ["DeskewedScan", "ScanGeometry", "Trajectory", "iter_deskewed_scans", "odometry_report", "open_odometry",
-           "poses_table", "read_deskewed_scan", "scan_index", "trajectory", "trajectory_span"]
+__all__ = ["DeskewedScan", "DeskewedScans", "ScanGeometry", "Trajectory", "iter_deskewed_scans", "odometry_report",
+           "open_odometry", "poses_table", "read_deskewed_scan", "scan_index", "trajectory", "trajectory_span"]
 
 Odometry = str | Path | ShardSet
 
@@ -83,16 +83,38 @@ def _chunk(shards: ShardSet, name: str) -> dict[str, np.ndarray]:
     return shards.npz(SCANS_STREAM, name)
 
 
+class DeskewedScans:
+    """Deskewed scans by decode scan number, for random access: keeps the last chunk read, so scans asked
+    in time order cost one chunk load per chunk (up to 50 scans), not one per scan.
+
+        scans = DeskewedScans("data/mini/odometry")
+        scan = scans[587]                           # KeyError if scan 587 has no deskewed scan
+    """
+
+    def __init__(self, odometry: Odometry) -> None:
+        self.shards = open_odometry(odometry)
+        idx = scan_index(self.shards).to_pydict()
+        self._where = {int(s): (c, int(r)) for s, c, r in zip(idx["scan"], idx["chunk"], idx["row"], strict=True)}
+        self._name: str | None = None
+        self._chunk: dict[str, np.ndarray] = {}
+
+    def __contains__(self, scan: int) -> bool:
+        return int(scan) in self._where
+
+    def __getitem__(self, scan: int) -> DeskewedScan:
+        where = self._where.get(int(scan))
+        if where is None:
+            raise KeyError(f"{self.shards.directory}: scan {scan} has no deskewed scan (see scan_index)")
+        name, r = where
+        if name != self._name:
+            self._chunk, self._name = _chunk(self.shards, name), name
+        d = self._chunk
+        return DeskewedScan(int(scan), int(d["t_ns"][r]), d["xyz_body_m"][r], d["valid"][r], d["pixel_shift_by_row"])
+
+
 def read_deskewed_scan(odometry: Odometry, scan: int) -> DeskewedScan:
-    """The deskewed scan of decode scan number `scan` (ShardError-free lookup via the index; KeyError if absent)."""
-    shards = open_odometry(odometry)
-    idx = scan_index(shards).to_pydict()
-    if scan not in idx["scan"]:
-        raise KeyError(f"{shards.directory}: scan {scan} has no deskewed scan (see scan_index)")
-    i = idx["scan"].index(scan)
-    d = _chunk(shards, idx["chunk"][i])
-    r = idx["row"][i]
-    return DeskewedScan(int(scan), int(d["t_ns"][r]), d["xyz_body_m"][r], d["valid"][r], d["pixel_shift_by_row"])
+    """The deskewed scan of decode scan number `scan` (KeyError if absent); for many scans use `DeskewedScans`."""
+    return DeskewedScans(odometry)[scan]
 
 
 def iter_deskewed_scans(odometry: Odometry) -> Iterator[DeskewedScan]:

@@ -132,6 +132,7 @@ class WindowSources:
         self.rgb_t_ns = frames.column("t_ns").to_numpy().astype(np.int64)[order]
         self.bank = EventFrames(self.paths["events"], self.sensors.events)
         self.traj = odometry_api.trajectory(self.paths["odometry"])
+        self.scans = odometry_api.DeskewedScans(self.paths["odometry"])
         index = odometry_api.scan_index(self.paths["odometry"])
         self.scan_ids = index.column("scan").to_numpy().astype(np.int64)
         self.scan_t_ns = index.column("t_ns").to_numpy().astype(np.int64)
@@ -181,7 +182,7 @@ class WindowSources:
         return t_ns[keep][order], deg[keep][order]
 
     def _forward_crop(self) -> tuple[ForwardCrop, np.ndarray]:
-        scans = [odometry_api.read_deskewed_scan(self.paths["odometry"], int(s)) for s in self.scan_ids[:10]]
+        scans = [self.scans[int(s)] for s in self.scan_ids[:10]]
         shift = scans[0].pixel_shift_by_row
         xyz = [destagger(s.xyz_body_m.astype(np.float64) - self.lidar_origin_body_m, shift) for s in scans]
         valid = [destagger(s.valid, shift) for s in scans]
@@ -199,7 +200,7 @@ class WindowSources:
         return self.square_events(z).transpose(2, 0, 1).astype(np.float16)
 
     def _lidar(self, scan: int) -> np.ndarray:
-        s = odometry_api.read_deskewed_scan(self.paths["odometry"], scan)
+        s = self.scans[scan]
         rng = np.linalg.norm(s.xyz_body_m.astype(np.float64) - self.lidar_origin_body_m, axis=-1)
         rng = np.where(s.valid, rng, 0.0)
         return self.crop(destagger(rng, self.pixel_shift)).astype(np.float32)

@@ -54,6 +54,13 @@ def test_outputs_and_read_api(odo_first_pass_run: Path) -> None:
     assert s.xyz_body_m.shape == (64, 1024, 3) and s.xyz_body_m.dtype == np.float32 and s.valid.dtype == bool
     assert s.valid.sum() == index.column("n_valid")[40].as_py() > 10_000
     assert np.isfinite(s.xyz_body_m[s.valid]).all() and not s.xyz_body_m[~s.valid].any()
+    by_number = api.DeskewedScans(odo_first_pass_run)  # random access, chunks cached: same scans as iterating
+    for i in np.random.default_rng(0).permutation(len(scans))[:12].tolist() + [0, 1, n - 1]:
+        got = by_number[scans[i].scan]
+        assert got.t_ns == scans[i].t_ns and np.array_equal(got.xyz_body_m, scans[i].xyz_body_m)
+        assert np.array_equal(got.valid, scans[i].valid)
+    with pytest.raises(KeyError, match="no deskewed scan"):
+        by_number[-1]
     qa = manifest["qa"]
     assert all(isinstance(v, float) for v in qa["accuracy"].values())
     assert {f"kiss_icp/first_pass/{m}" for m in STEP_METRICS} <= set(qa["accuracy"])
