@@ -81,6 +81,73 @@ def _write_npz(path: Path, compressed: bool, arrays: dict[str, np.ndarray | np.g
     _write_file(path, buf.getbuffer())
 
 
+def _fixed_width(type_: pa.DataType) -> bool:
+    return pa.types.is_integer(type_) or pa.types.is_floating(type_) or pa.types.is_boolean(type_)
+
+
+def arrow_array(values: Any, type_: pa.DataType) -> pa.Array | pa.ChunkedArray:
+    """`values` (numpy array, Arrow array or sequence) as an Arrow array of `type_`.
+
+    A 1-D numpy array of exactly the type's numpy dtype (or Python numbers that convert to it exactly) goes in
+    through its buffer, and a list of bytes (binary) or str (string) through offsets and one data buffer, not
+    through `pa.array`: the first `pa.array` call of a process imports pandas (0.5 s of every stage command that
+    writes a table, a sixth of a mini decode). Anything else (other dtypes, nulls, lists, structs) goes through
+    `pa.array` and a safe cast (an out-of-range or truncating conversion raises ArrowInvalid).
+    """
+    if isinstance(values, pa.Array | pa.ChunkedArray):
+        return values if values.type == type_ else values.cast(type_, safe=True)
+    if (pa.types.is_binary(type_) or pa.types.is_string(type_)) and isinstance(values, list | tuple):
+        blobs = _blobs(values, pa.types.is_string(type_))
+        if blobs is not None:
+            offsets = np.zeros(len(blobs) + 1, dtype=np.int32)
+            np.cumsum([len(b) for b in blobs], out=offsets[1:])
+            data = pa.py_buffer(b"".join(blobs))
+            return pa.Array.from_buffers(type_, len(blobs), [None, pa.py_buffer(offsets), data])
+    if _fixed_width(type_):
+        want = np.dtype(type_.to_pandas_dtype())
+        arr = values if isinstance(values, np.ndarray) else _exact_numbers(values, want)
+        if arr is not None and arr.ndim == 1 and arr.dtype == want:
+            if want == np.bool_:
+                buf = pa.py_buffer(np.packbits(arr, bitorder="little"))
+            else:
+                buf = pa.py_buffer(np.ascontiguousarray(arr))
+            return pa.Array.from_buffers(type_, len(arr), [None, buf])
+    inferred = pa.array(values)  # then a safe cast: pa.array(values, type=) truncates floats into ints silently
+    return inferred if inferred.type == type_ else inferred.cast(type_, safe=True)
+
+
+def _blobs(values: list[Any] | tuple[Any, ...], text: bool) -> list[bytes] | None:
+    """The values as bytes (str encoded as UTF-8 when `text`), or None if one is of another type or the total
+    exceeds int32 offsets."""
+    kind = str if text else bytes
+    if not all(type(v) is kind for v in values):
+        return None
+    blobs = [v.encode() for v in values] if text else list(values)
+    return blobs if sum(len(b) for b in blobs) < 2**31 else None
+
+
+def _exact_numbers(values: Any, want: np.dtype) -> np.ndarray | None:
+    """A sequence of Python numbers as a `want` array when every value converts exactly, else None."""
+    try:
+        arr = np.asarray(values)
+    except (TypeError, ValueError):
+        return None
+    if arr.ndim != 1 or arr.dtype.kind not in "biuf" or (arr.dtype.kind == "f" and want.kind in "biu"):
+        return None
+    if arr.dtype.kind != "b" and want.kind == "b":
+        return None
+    try:
+        converted = arr.astype(want)
+    except (OverflowError, ValueError):
+        return None
+    return converted if np.array_equal(converted, arr) else None
+
+
+def arrow_table(columns: Mapping[str, Any], schema: pa.Schema) -> pa.Table:
+    """A table of `schema` from name -> column (every schema field; see `arrow_array`)."""
+    return pa.Table.from_arrays([arrow_array(columns[f.name], f.type) for f in schema], schema=schema)
+
+
 class BackgroundWrites:
     """File writes on one background thread, at most `max_pending` in flight; errors surface in the caller.
 
@@ -132,15 +199,18 @@ class TableWriter:
 
     def append(self, columns: Mapping[str, Any] | pa.Table) -> None:
         """Append rows given as a table or a mapping of column name -> 1-D array (cast to the schema)."""
-        table = columns if isinstance(columns, pa.Table) else pa.table(dict(columns))
-        missing = set(self.schema.names) - set(table.column_names)
-        extra = set(table.column_names) - set(self.schema.names)
+        names = set(columns.column_names if isinstance(columns, pa.Table) else columns)
+        missing = set(self.schema.names) - names
+        extra = names - set(self.schema.names)
         if missing or extra:
             raise ShardError(
                 f"{self.directory}: rows do not match the stream schema (missing {sorted(missing)}, "
                 f"unexpected {sorted(extra)}); fix the stage code that builds them"
             )
-        table = table.select(self.schema.names).cast(self.schema, safe=True)
+        if isinstance(columns, pa.Table):
+            table = columns.select(self.schema.names).cast(self.schema, safe=True)
+        else:
+            table = arrow_table(columns, self.schema)
         if table.num_rows == 0:
             return
         self._pending.append(table)
@@ -161,10 +231,14 @@ class TableWriter:
         self._pending = [rest] if rest.num_rows else []
         self._pending_rows = rest.num_rows
 
+    def _empty_table(self) -> pa.Table:
+        """A table of the schema with no rows (`Schema.empty_table` would import pandas)."""
+        return pa.Table.from_batches([], schema=self.schema)
+
     def close(self) -> None:
         """Flush the remaining rows (an empty stream still gets one empty part, so its schema is on disk)."""
         if self._pending_rows or not self.parts:
-            self._pending = self._pending or [self.schema.empty_table()]
+            self._pending = self._pending or [self._empty_table()]
             self._flush(self._pending_rows)
 
 

@@ -172,3 +172,49 @@ def test_a_failed_background_write_fails_the_commit(tmp_path: Path) -> None:
         w.write_npz("scan", "000001", a=np.zeros(3))  # returns: the failure surfaces at commit
     with pytest.raises(ShardError):
         open_shards(out)
+
+
+@pytest.mark.parametrize(("values", "type_"), [
+    (np.arange(5, dtype=np.int64), pa.int64()),
+    (np.arange(5, dtype=np.uint16), pa.uint16()),
+    (np.linspace(0, 1, 5).astype(np.float32), pa.float32()),
+    (np.array([True, False, True, True, False, False, True, False, True]), pa.bool_()),
+    (np.arange(10, dtype=np.int64)[::2], pa.int64()),  # strided
+    (np.arange(5, dtype=np.int32), pa.int64()),  # another dtype: converted by pa.array
+    ([1, 2, 3], pa.uint8()), ([0.5, float("nan")], pa.float64()), ([True, False], pa.bool_()),
+    ([b"ab", b"", b"\x00\xff"], pa.binary()), (["a", "", "é"], pa.string()),
+    ([1, None, 3], pa.int64()),  # a null: pa.array
+])
+def test_arrow_array_equals_pa_array(values: object, type_: pa.DataType) -> None:
+    from pipeline.shards import arrow_array
+
+    got = arrow_array(values, type_)
+    want = pa.array(values, type=type_)
+    assert got.type == type_ and got.to_pylist() == pytest.approx(want.to_pylist(), nan_ok=True)
+
+
+def test_arrow_array_keeps_pa_array_checks() -> None:
+    from pipeline.shards import arrow_array
+
+    with pytest.raises(pa.ArrowInvalid):
+        arrow_array(np.array([70_000], dtype=np.int64), pa.uint16())  # out of range
+    with pytest.raises((pa.ArrowInvalid, pa.ArrowTypeError)):
+        arrow_array([1.5], pa.int64())  # a float would be truncated
+
+
+def test_writing_tables_does_not_import_pandas(tmp_path: Path) -> None:
+    """pa.array's first call imports pandas (0.5 s per stage command); the shard writer avoids it."""
+    code = textwrap.dedent(f"""
+        import sys
+        import numpy as np
+        import pyarrow as pa
+        from pipeline.shards import ShardWriter
+        schema = pa.schema([("t", pa.int64()), ("ok", pa.bool_()), ("data", pa.binary()), ("name", pa.string())])
+        with ShardWriter({str(tmp_path / "out")!r}, "test", {{}}) as w:
+            w.table("a", schema).append({{"t": np.arange(3), "ok": np.ones(3, bool), "data": [b"x"] * 3,
+                                          "name": ["n"] * 3}})
+            w.table("empty", schema)
+            w.write_npz("s", "000000", a=np.zeros(2))
+        assert "pandas" not in sys.modules, "pandas imported"
+    """)
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO_ROOT)

@@ -84,7 +84,7 @@ class CanStream:
         }
         joined = b"".join(data)
         raw = pa.FixedSizeBinaryArray.from_buffers(pa.binary(8), len(data), [None, pa.py_buffer(joined)])
-        self.frames.append(pa.table({**cols, "data": raw}))
+        self.frames.append({**cols, "data": raw})
         if self.decoder is None:
             return
         payload = np.frombuffer(joined, dtype=np.uint8).reshape(-1, 8)

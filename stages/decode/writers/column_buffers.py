@@ -95,8 +95,5 @@ class RowBuffer:
         if not self._rows:
             return
         columns = list(zip(*self._rows, strict=True))
-        self.writer.append(
-            pa.table([pa.array(col, type=field.type) for col, field in zip(columns, self.schema, strict=True)],
-                     schema=self.schema)
-        )
+        self.writer.append(dict(zip(self.schema.names, columns, strict=True)))
         self._rows = []
