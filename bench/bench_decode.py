@@ -86,10 +86,18 @@ def _decode_subprocess(sim_dir: Path, out: Path) -> dict:
     return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out))
 
 
-def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | None = None) -> list[tuple[str, str]]:
-    """Rows: the decode of `sim_dir`'s bag and a raw read of it, each in a fresh subprocess, and their ratio."""
-    raw = _subprocess("--raw-worker", str(sim_dir / "bag"))
-    dec = _decode_subprocess(sim_dir, out)
+def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | None = None,
+                       pairs: int = 1) -> list[tuple[str, str]]:
+    """Rows: the decode of `sim_dir`'s bag and a raw read of it, each in a fresh subprocess, `pairs` times
+    alternating; best walls, and the median of the per-pair ratios (the host's load drifts between pairs)."""
+    runs = []
+    for _ in range(pairs):
+        raw = _subprocess("--raw-worker", str(sim_dir / "bag"))
+        dec = _decode_subprocess(sim_dir, out)
+        runs.append((raw, dec))
+    raw = min((r for r, _ in runs), key=lambda r: r["wall_s"])
+    dec = min((d for _, d in runs), key=lambda d: d["wall_s"])
+    ratio = float(np.median([d["wall_s"] / r["wall_s"] for r, d in runs]))
     mb = _bag_bytes(sim_dir / "bag") / 1e6
     manifest = json.loads((out / "_manifest.json").read_text())
     streams = manifest["streams"]
@@ -100,7 +108,7 @@ def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | 
             (f"decode, {name}",
              f"{dec['wall_s']:.2f} s, {mb / dec['wall_s']:.0f} MB/s, peak RSS {dec['maxrss_mb']:.0f} MB, "
              f"{scans / dec['wall_s']:.0f} scans/s and {n_cd / dec['wall_s'] / 1e6:.2f} Mev/s end to end"),
-            (f"decode / raw read, {name}", f"{dec['wall_s'] / raw['wall_s']:.2f}x")]
+            (f"decode / raw read, {name} (median of {pairs} pairs)", f"{ratio:.2f}x")]
     if duration_s is not None:
         rows.append((f"real-time factor, {name}", f"{duration_s / dec['wall_s']:.2f}x ({duration_s:.0f} s recording)"))
     return rows
@@ -353,13 +361,13 @@ def main() -> None:
             mb = _bag_bytes(sim / "bag") / 1e6
             rows.append((f"decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
                          f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB"))
-        rows += _decode_beside_raw("mini bag", mini, tmp_dir / "out_mini")
+        rows += _decode_beside_raw("mini bag", mini, tmp_dir / "out_mini", pairs=5)
         if args.full60 is not None:
             t0 = time.perf_counter()
             full = _with_cd_events(args.full60, tmp_dir / "full60_cd", args.cd_rate)
             rows.append((f"full60 bag with CD events at {args.cd_rate / 1e6:g} Mev/s per camera: written",
                          f"{time.perf_counter() - t0:.0f} s"))
-            rows += _decode_beside_raw("full60 bag", full, tmp_dir / "out_full60", duration_s=60.0)
+            rows += _decode_beside_raw("full60 bag", full, tmp_dir / "out_full60", duration_s=60.0, pairs=2)
         rows += _micro(mini, args.repeat)
     _print(rows)
 

@@ -207,7 +207,7 @@ def _put_q(q, nq, sp, ok, tc, qtime, qreason, qspan, x, y, p):
             sp[qspan, SP_NEV] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: the bag reader's thread runs meanwhile (pipeline/prefetch)
 def _decode_kernel(words, i0, kc, seg0, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
     """One pass over words[i0:] into preallocated outputs; returns the index reached (< len: out of room).
 
