@@ -363,14 +363,8 @@ def _decode_kernel(words, i0, kc, seg0, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
                 _put_q(q, nq, sp, ok, tc, qtime, qreason, qspan, xx, ey, (w >> 11) & 1)
                 nq += 1
         elif c == 6:  # TIME_LOW
-            low = w & 0xFFF
-            if locked:  # fast path (ever is set whenever locked): only the time and its order change
-                tc = (th << 12) | low
-                ok = tc >= tlast
-                if not ok:
-                    qreason, qtime, qspan = REASON_TIME_BACKWARD, tc, -1
-            else:
-                ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
+            low = w & 0xFFF  # reached unlocked only (the fast loop takes TIME_LOW while locked)
+            ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
         elif c == 0:  # ADDR_Y
             ey = w & 0x7FF
             sys_type = (w >> 11) & 1
@@ -417,69 +411,54 @@ def _decode_kernel(words, i0, kc, seg0, kt, s, ct, cx, cy, cp, tr, q, qtr, sp):
         elif c == 8:  # TIME_HIGH
             v = w & 0xFFF
             if locked:
-                d = (v - th) & 0xFFF
-                if d == 0:  # repeated value: confirms the current tick
-                    tent = 0
-                elif d <= max_jump:  # advance: confirms the tick before it, is itself tentative
-                    segc = nc
-                    segt = nt
-                    tlast_seg = tlast
-                    segword = word0 + i
+                # A corruption (the fast loop takes every repeat and genuine advance while locked): unlock, open
+                # a span, take back the unconfirmed events.
+                mv = nc - segc if tent else 0
+                mvt = nt - segt if tent else 0
+                if nq + mv > cap_q or nqt + mvt > cap_qt or nsp >= cap_sp:
+                    need_q = nq + mv
+                    need_qt = nqt + mvt
+                    need_sp = nsp + 1
+                    stop = i
+                    break
+                if tent:
+                    wstart = segword
+                    for k in range(segc, nc):
+                        q[nq, Q_T] = ct[k] & _RAW24
+                        q[nq, Q_X] = cx[k]
+                        q[nq, Q_Y] = cy[k]
+                        q[nq, Q_P] = cp[k]
+                        q[nq, Q_REASON] = REASON_TIME_HIGH_CORRUPT
+                        q[nq, Q_SPAN] = nsp
+                        nq += 1
+                    for k in range(segt, nt):
+                        qtr[nqt, QT_T] = tr[k, TR_T] & _RAW24
+                        qtr[nqt, QT_EDGE] = tr[k, TR_EDGE]
+                        qtr[nqt, QT_ID] = tr[k, TR_ID]
+                        qtr[nqt, QT_REASON] = REASON_TIME_HIGH_CORRUPT
+                        qtr[nqt, QT_SPAN] = nsp
+                        nqt += 1
+                    nc = segc
+                    nt = segt
+                    tlast = tlast_seg
+                else:
+                    wstart = word0 + i
                     ref = th
-                    if (th & 0xFFF) + d > 0xFFF:
-                        nroll += 1
-                    th += d
-                    th_raw = v
-                    tent = 1
-                    low = 0
-                    ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
-                else:  # corruption: unlock, open a span, take back the unconfirmed events
-                    mv = nc - segc if tent else 0
-                    mvt = nt - segt if tent else 0
-                    if nq + mv > cap_q or nqt + mvt > cap_qt or nsp >= cap_sp:
-                        need_q = nq + mv
-                        need_qt = nqt + mvt
-                        need_sp = nsp + 1
-                        stop = i
-                        break
-                    if tent:
-                        wstart = segword
-                        for k in range(segc, nc):
-                            q[nq, Q_T] = ct[k] & _RAW24
-                            q[nq, Q_X] = cx[k]
-                            q[nq, Q_Y] = cy[k]
-                            q[nq, Q_P] = cp[k]
-                            q[nq, Q_REASON] = REASON_TIME_HIGH_CORRUPT
-                            q[nq, Q_SPAN] = nsp
-                            nq += 1
-                        for k in range(segt, nt):
-                            qtr[nqt, QT_T] = tr[k, TR_T] & _RAW24
-                            qtr[nqt, QT_EDGE] = tr[k, TR_EDGE]
-                            qtr[nqt, QT_ID] = tr[k, TR_ID]
-                            qtr[nqt, QT_REASON] = REASON_TIME_HIGH_CORRUPT
-                            qtr[nqt, QT_SPAN] = nsp
-                            nqt += 1
-                        nc = segc
-                        nt = segt
-                        tlast = tlast_seg
-                    else:
-                        wstart = word0 + i
-                        ref = th
-                    sp[nsp, SP_WSTART] = wstart
-                    sp[nsp, SP_WSTOP] = -1
-                    sp[nsp, SP_REASON] = REASON_TIME_HIGH_CORRUPT
-                    sp[nsp, SP_TLO] = tlast
-                    sp[nsp, SP_THI] = -1
-                    sp[nsp, SP_NEV] = mv
-                    sp[nsp, SP_NTRIG] = mvt
-                    span = nsp
-                    nsp += 1
-                    locked = 0
-                    tent = 0
-                    run = 1
-                    th_raw = v
-                    low = 0
-                    ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
+                sp[nsp, SP_WSTART] = wstart
+                sp[nsp, SP_WSTOP] = -1
+                sp[nsp, SP_REASON] = REASON_TIME_HIGH_CORRUPT
+                sp[nsp, SP_TLO] = tlast
+                sp[nsp, SP_THI] = -1
+                sp[nsp, SP_NEV] = mv
+                sp[nsp, SP_NTRIG] = mvt
+                span = nsp
+                nsp += 1
+                locked = 0
+                tent = 0
+                run = 1
+                th_raw = v
+                low = 0
+                ok, tc, qreason, qtime, qspan = _status(locked, ever, th, th_raw, low, tlast, span)
             elif ever:  # unlocked: count agreeing words, re-lock after relock_words of them
                 if ((v - th_raw) & 0xFFF) <= max_jump:
                     run += 1
