@@ -155,7 +155,9 @@ class Evt3Chunk(NamedTuple):
     (~1 ms of data) and a frozen dataclass costs 4 us to build, a third of the per-packet overhead.
 
     Clean CD events (N,): t_us int64 us (non-decreasing across the whole stream), x, y uint16, p uint8
-    (1 = ON). Clean triggers (M,): trig_t_us int64, trig_edge uint8 (value as encoded), trig_id uint8.
+    (1 = ON); views of the decoder's append-only output arena (never overwritten; chunks are disjoint, and an
+    arena lives while any chunk's view of it does). Clean triggers (M,): trig_t_us int64, trig_edge uint8
+    (value as encoded), trig_id uint8.
     `quarantine`: what was held apart (shared empty instance when nothing was). Counters are for the words
     of this packet: n_rollovers (accepted 2^24 us wraps), n_others (OTHERS), n_continued (CONTINUED_4/12),
     n_unknown (codes 0x1, 0x9, 0xB-0xD).
@@ -695,10 +697,7 @@ class Evt3Decoder:
         Raises Evt3FormatError (state untouched) for an odd byte count. Events after the packet's last
         unconfirmed TIME_HIGH advance are returned by the next feed/flush (lag-one confirmation).
         """
-        if type(words) is bytes and not len(words) & 1:  # what a bag delivers: skip the general conversion
-            w = np.frombuffer(words, np.uint16)
-        else:
-            w = _as_words(words)
+        w = _as_words(words)
         n = w.shape[0]
         s = self._s
         start, pos = self._head, self._pos
