@@ -1,7 +1,8 @@
 """Bag access without ROS: rosbag2 directories (MCAP or sqlite3), bare `.mcap` files and ROS 1 `.bag` files.
 
-Reading goes through rosbags' `AnyReader` (indexed, time-ordered, only the chosen topics are read). Where it
-cannot open a bag:
+Reading goes through rosbags' `AnyReader` (indexed, time-ordered, only the chosen topics are read). The raw
+messages of a bag of one indexed MCAP file come from our chunk reader (`pipeline.mcap_chunks`: rosbags' order at
+a tenth of its per-message cost); rosbags still deserialises them. Where rosbags cannot open a bag:
 
 - a valid MCAP with a schema rosbags cannot parse (`ros2idl` as rosidl writes it, with `#include` lines; an
   unknown schema or message encoding) is read with the `mcap` indexed reader, each schema parsed on its own
@@ -45,6 +46,7 @@ from rosbags.typesys.store import Typestore
 
 from pipeline.cdr_views import CDR_LE, VIEWS
 from pipeline.errors import BagError, BagTruncatedError
+from pipeline.mcap_chunks import McapChunks
 from schemas.messages import compare_definitions, rig_typestore
 
 log = logging.getLogger(__name__)
@@ -510,6 +512,7 @@ class BagReader:
         self._reader: AnyReader | None = None
         self._salvage: _Salvage | None = None
         self._indexed: _McapIndexed | None = None
+        self._chunks: McapChunks | None = None  # our raw reader of a one-MCAP bag rosbags opened
         self.schema_conflicts: dict[str, list[str]] = {}
 
     # -- opening -------------------------------------------------------------------------------------------
@@ -568,6 +571,20 @@ class BagReader:
             return
         self._reader = reader
         self._check_definitions(reader.connections, cdr=reader.is2)
+        self._chunks = self._chunk_reader(reader)
+
+    def _chunk_reader(self, reader: AnyReader) -> McapChunks | None:
+        """`McapChunks` for a bag of one MCAP file whose channels are rosbags' connections (else None)."""
+        mcaps = self._mcap_files()
+        if not reader.is2 or len(self._storage()) != 1 or len(mcaps) != 1:
+            return None
+        chunks = McapChunks.open(mcaps[0])
+        if chunks is None:
+            return None
+        ours = {(c.topic, c.msgtype) for c in chunks.channels.values()}
+        if ours != {(c.topic, c.msgtype) for c in reader.connections}:
+            return None
+        return chunks
 
     def close(self) -> None:
         """Close the underlying reader."""
@@ -576,6 +593,7 @@ class BagReader:
             self._reader = None
         self._salvage = None
         self._indexed = None
+        self._chunks = None
 
     def _check_definitions(self, connections: Iterable[Connection], cdr: bool) -> None:
         """Record (and log) definitions that differ from ours; enable a view for a CDR type that is ours."""
@@ -666,6 +684,14 @@ class BagReader:
                 yield BagMessage(topic, msgtype, t_ns, data if raw else store.deserialize_cdr(data, msgtype))
             return
         reader = self._require()
+        if self._chunks is not None:
+            channels = self._chunks.channels
+            ids = {cid for cid, c in channels.items() if wanted is None or c.topic in wanted}
+            for cid, t_ns, data in self._chunks.messages(ids):
+                channel = channels[cid]
+                payload = data if raw else reader.deserialize(data, channel.msgtype)
+                yield BagMessage(channel.topic, channel.msgtype, t_ns, payload)
+            return
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         if not conns:
             return
