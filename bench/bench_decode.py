@@ -4,12 +4,14 @@ What it measures (each end-to-end run in its own subprocess, so its peak RSS is 
 stage's `run` call, after the imports, so numba's first-call target set-up and pyarrow's pandas import count):
 
 - `stages.decode.stage.run` on `sync` bags of 30 s and 60 s (all sync topics: event trigger packets, FLIR meta,
-  VectorNav, Ouster time status, GPS, CAN): wall time, bag MB/s, peak RSS -- the memory-bound check (RSS must not grow
+  VectorNav, Ouster time status, GPS, CAN): wall time, bag MB/s, peak PSS -- the memory-bound check (it must not grow
   with the recording's length);
 - the decode of a `mini` bag (`--mini DIR`, e.g. data/mini/raw, the 15 s `make run` recording; else an 8 s one is
-  simulated) beside a raw pass over the same bag (`BagReader.messages(raw=True)`, no deserialisation, also in a
-  fresh subprocess): both walls and their ratio (the issue's bound: decode within 3x of the raw read);
-- `--full60 DIR`: a 60 s full-rate recording, decoded beside its raw read, with the real-time factor (recording
+  simulated), in one process and in two (`OCTO_DECODE_PROCESSES`), beside a raw rosbags pass over the same bag
+  (`AnyReader.messages()`, no deserialisation: the issue's peer) and our raw pass (`BagReader.messages(raw=True)`,
+  its MCAP chunk reader), each in a fresh subprocess: walls, CPU and peak PSS (children included; PSS sampled at
+  10 Hz) and the ratio to the rosbags pass (the issue's bound: decode within 3x);
+- `--full60 DIR`: a 60 s full-rate recording, measured the same way, with the real-time factor (recording
   seconds per wall second; the bound: at least 2x). DIR is `octo simulate --preset full --duration 60
   --no-camera-pixels` output (Ouster 64x2048 at 10 Hz, VectorNav IMU 400 Hz, GPS, CAN, FLIR meta, event trigger
   packets; about 3.5 min to simulate), whose two 640x480 event streams this bench rewrites with CD events at
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -42,7 +45,10 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
+from rosbags.highlevel import AnyReader  # noqa: E402
+
 from pipeline.bags import BagReader  # noqa: E402
+from stages.decode.parallel import PROCESSES_ENV  # noqa: E402
 
 
 def _bag_bytes(bag: Path) -> int:
@@ -59,58 +65,113 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its waited-for children (decode's forked processes)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+class _PssPeak:
+    """Peak PSS (MB) of this process plus its children, sampled every `interval_s` on a thread: the decode's
+    forked children share pages with it copy-on-write, which their RSS would count twice."""
+
+    def __init__(self, interval_s: float = 0.1) -> None:
+        import threading
+
+        import psutil
+
+        self._me, self._psutil = psutil.Process(), psutil
+        self.peak_mb = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(interval_s,), daemon=True)
+        self._thread.start()
+
+    def _run(self, interval_s: float) -> None:
+        while not self._stop.wait(interval_s):
+            total = 0
+            for proc in [self._me, *self._me.children()]:
+                try:
+                    total += proc.memory_full_info().pss
+                except self._psutil.Error:  # a child that just ended
+                    continue
+            self.peak_mb = max(self.peak_mb, total / 1e6)
+
+    def stop(self) -> float:
+        self._stop.set()
+        self._thread.join()
+        return self.peak_mb
+
+
 def _worker_decode(bag: str, rig: str, out: str) -> None:
     from stages.decode.params import DecodeParams
     from stages.decode.stage import run
 
-    t0 = time.perf_counter()
+    memory = _PssPeak()
+    t0, c0 = time.perf_counter(), _cpu_s()
     rc = run(DecodeParams(), {"bag": Path(bag), "rig": Path(rig), "metadata": None}, Path(out))
     wall = time.perf_counter() - t0
-    rss_mb = _peak_rss_mb()
-    print(json.dumps({"rc": rc, "wall_s": wall, "maxrss_mb": rss_mb}))
+    print(json.dumps({"rc": rc, "wall_s": wall, "cpu_s": _cpu_s() - c0, "maxrss_mb": _peak_rss_mb(),
+                      "pss_mb": memory.stop()}))
 
 
-def _worker_raw_read(bag: str) -> None:
-    t0 = time.perf_counter()
-    with BagReader(Path(bag)) as reader:
-        n = sum(1 for _ in reader.messages(raw=True))
-    print(json.dumps({"messages": n, "wall_s": time.perf_counter() - t0, "maxrss_mb": _peak_rss_mb()}))
+def _worker_raw_read(bag: str, ours: bool) -> None:
+    """A raw pass: rosbags' AnyReader (the issue's peer), or our BagReader (its MCAP chunk reader)."""
+    t0, c0 = time.perf_counter(), _cpu_s()
+    if ours:
+        with BagReader(Path(bag)) as reader:
+            n = sum(1 for _ in reader.messages(raw=True))
+    else:
+        with AnyReader([Path(bag)]) as any_reader:
+            n = sum(1 for _ in any_reader.messages())
+    print(json.dumps({"messages": n, "wall_s": time.perf_counter() - t0, "cpu_s": _cpu_s() - c0,
+                      "maxrss_mb": _peak_rss_mb()}))
 
 
-def _subprocess(*args: str) -> dict:
-    result = subprocess.run([sys.executable, __file__, *args], check=True, capture_output=True, text=True)
+def _subprocess(*args: str, env: dict[str, str] | None = None) -> dict:
+    result = subprocess.run([sys.executable, __file__, *args], check=True, capture_output=True, text=True,
+                            env=None if env is None else os.environ | env)
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def _decode_subprocess(sim_dir: Path, out: Path) -> dict:
-    return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out))
+def _decode_subprocess(sim_dir: Path, out: Path, processes: int | None = None) -> dict:
+    env = None if processes is None else {PROCESSES_ENV: str(processes)}
+    return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out), env=env)
 
 
 def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | None = None,
                        pairs: int = 1) -> list[tuple[str, str]]:
-    """Rows: the decode of `sim_dir`'s bag and a raw read of it, each in a fresh subprocess, `pairs` times
-    alternating; best walls, and the median of the per-pair ratios (the host's load drifts between pairs)."""
-    runs = []
-    for _ in range(pairs):
-        raw = _subprocess("--raw-worker", str(sim_dir / "bag"))
-        dec = _decode_subprocess(sim_dir, out)
-        runs.append((raw, dec))
-    raw = min((r for r, _ in runs), key=lambda r: r["wall_s"])
-    dec = min((d for _, d in runs), key=lambda d: d["wall_s"])
-    ratio = float(np.median([d["wall_s"] / r["wall_s"] for r, d in runs]))
+    """Rows: a raw rosbags pass over `sim_dir`'s bag, our raw pass, and its decode in one and in two processes,
+    each in a fresh subprocess, `pairs` rounds alternating; best walls, and the median of the per-round ratios
+    (the host's load drifts between rounds)."""
+    kinds = {"rosbags raw read": lambda: _subprocess("--raw-worker", str(sim_dir / "bag")),
+             "our raw read": lambda: _subprocess("--raw-worker", str(sim_dir / "bag"), "--ours"),
+             "decode, 1 process": lambda: _decode_subprocess(sim_dir, out, 1),
+             "decode, 2 processes": lambda: _decode_subprocess(sim_dir, out, 2)}
+    runs: list[dict[str, dict]] = []
+    for k in range(pairs):
+        order = list(kinds) if k % 2 == 0 else list(reversed(kinds))
+        runs.append({kind: kinds[kind]() for kind in order})
     mb = _bag_bytes(sim_dir / "bag") / 1e6
     manifest = json.loads((out / "_manifest.json").read_text())
     streams = manifest["streams"]
     n_cd = sum(r["counts"].get("cd_events", 0) for r in streams.values())
     scans = sum(r["counts"].get("scans", 0) for r in streams.values())
-    rows = [(f"raw read, {name} ({mb:.0f} MB, {raw['messages']} messages)",
-             f"{raw['wall_s']:.2f} s, {mb / raw['wall_s']:.0f} MB/s"),
-            (f"decode, {name}",
-             f"{dec['wall_s']:.2f} s, {mb / dec['wall_s']:.0f} MB/s, peak RSS {dec['maxrss_mb']:.0f} MB, "
-             f"{scans / dec['wall_s']:.0f} scans/s and {n_cd / dec['wall_s'] / 1e6:.2f} Mev/s end to end"),
-            (f"decode / raw read, {name} (median of {pairs} pairs)", f"{ratio:.2f}x")]
-    if duration_s is not None:
-        rows.append((f"real-time factor, {name}", f"{duration_s / dec['wall_s']:.2f}x ({duration_s:.0f} s recording)"))
+    rows = []
+    for kind in kinds:
+        best = min((r[kind] for r in runs), key=lambda r: r["wall_s"])
+        text = f"{best['wall_s']:.2f} s (CPU {best['cpu_s']:.2f} s), {mb / best['wall_s']:.0f} MB/s"
+        if "messages" in best:
+            rows.append((f"{kind}, {name} ({mb:.0f} MB, {best['messages']} messages)", text))
+            continue
+        text += (f", peak PSS {best['pss_mb']:.0f} MB (parent's RSS {best['maxrss_mb']:.0f} MB), "
+                 f"{scans / best['wall_s']:.0f} scans/s and "
+                 f"{n_cd / best['wall_s'] / 1e6:.2f} Mev/s end to end")
+        rows.append((f"{kind}, {name}", text))
+        ratio = float(np.median([r[kind]["wall_s"] / r["rosbags raw read"]["wall_s"] for r in runs]))
+        rows.append((f"{kind} / rosbags raw read, {name} (median of {pairs})", f"{ratio:.2f}x"))
+        if duration_s is not None:
+            rows.append((f"{kind}: real-time factor, {name}",
+                         f"{duration_s / best['wall_s']:.2f}x ({duration_s:.0f} s recording)"))
     return rows
 
 
@@ -341,12 +402,13 @@ def main() -> None:
     parser.add_argument("--pcap-only", action="store_true", help="only our pcap reader vs ouster-sdk's")
     parser.add_argument("--worker", nargs=3, metavar=("BAG", "RIG", "OUT"), help=argparse.SUPPRESS)
     parser.add_argument("--raw-worker", metavar="BAG", help=argparse.SUPPRESS)
+    parser.add_argument("--ours", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         _worker_decode(*args.worker)
         return
     if args.raw_worker:
-        _worker_raw_read(args.raw_worker)
+        _worker_raw_read(args.raw_worker, args.ours)
         return
     rows: list[tuple[str, str]] = _pcap_readers(args.repeat)
     if args.pcap_only:
@@ -360,7 +422,7 @@ def main() -> None:
             r = _decode_subprocess(sim, tmp_dir / f"out_sync{int(duration)}")
             mb = _bag_bytes(sim / "bag") / 1e6
             rows.append((f"decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
-                         f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak RSS {r['maxrss_mb']:.0f} MB"))
+                         f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak PSS {r['pss_mb']:.0f} MB"))
         rows += _decode_beside_raw("mini bag", mini, tmp_dir / "out_mini", pairs=5)
         if args.full60 is not None:
             t0 = time.perf_counter()

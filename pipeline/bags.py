@@ -45,6 +45,7 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_
 from rosbags.typesys.store import Typestore
 
 from pipeline.cdr_views import CDR_LE, VIEWS
+from pipeline.config import SAFE_LOADER
 from pipeline.errors import BagError, BagTruncatedError
 from pipeline.mcap_chunks import McapChunks
 from schemas.messages import compare_definitions, rig_typestore
@@ -90,7 +91,7 @@ def _storage_files(path: Path) -> list[Path]:
         raise BagError(
             f"{path}: a rosbag2 directory needs a metadata.yaml; none found. Pass the bag directory."
         )
-    info = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
+    info = yaml.load(meta_path.read_text(), Loader=SAFE_LOADER)["rosbag2_bagfile_information"]
     return [path / rel for rel in info.get("relative_file_paths", [])]
 
 

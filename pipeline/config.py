@@ -20,6 +20,8 @@ import yaml
 from pipeline.errors import ConfigError
 
 T = TypeVar("T")
+# libyaml's parser where PyYAML was built with it (10x faster than the pure-Python one; the same documents)
+SAFE_LOADER: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
@@ -28,7 +30,7 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"{path}: file not found")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=SAFE_LOADER)
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
     if not isinstance(data, dict):

@@ -39,7 +39,7 @@ import pyarrow.parquet as pq
 
 from pipeline.errors import ShardError
 from pipeline.version import code_version
-from schemas.shards import KNOWN_SCHEMA_VERSIONS, SCHEMA_VERSION
+from schemas.shards import KNOWN_SCHEMA_VERSIONS, PARQUET_ENCODING, SCHEMA_VERSION
 
 MANIFEST_NAME = "_manifest.json"
 DEFAULT_ROWS_PER_PART = 1_000_000
@@ -71,7 +71,12 @@ def _write_file(path: Path, data: bytes | memoryview) -> None:
 
 
 def _write_parquet(table: pa.Table, path: Path) -> None:
-    pq.write_table(table, path, compression="zstd", write_statistics=True)
+    """zstd; dictionary encoding except for columns whose schema field names a Parquet encoding."""
+    encodings = {f.name: f.metadata[PARQUET_ENCODING].decode() for f in table.schema
+                 if f.metadata and PARQUET_ENCODING in f.metadata}
+    dictionary: bool | list[str] = [n for n in table.column_names if n not in encodings] if encodings else True
+    pq.write_table(table, path, compression="zstd", write_statistics=True, use_dictionary=dictionary,
+                   column_encoding=encodings or None)
 
 
 def _write_npz(path: Path, compressed: bool, arrays: dict[str, np.ndarray | np.generic]) -> None:
@@ -251,6 +256,15 @@ class _StreamRecord:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class ShardPart:
+    """What a forked child process wrote into its parent's staging directory: its streams (files on disk) and
+    warnings, for the parent's `ShardWriter.merge_part` (see `ShardWriter.start_part`)."""
+
+    streams: dict[str, _StreamRecord]
+    warnings: list[str]
+
+
 class ShardWriter:
     """Writes one stage output directory atomically; see the module docstring.
 
@@ -365,11 +379,38 @@ class ShardWriter:
         """Record a warning in the manifest."""
         self.warnings.append(message)
 
-    def _commit(self, writes: BackgroundWrites | None) -> None:
+    def start_part(self) -> None:
+        """In a child process forked from the stage inside this writer's context: write the child's own streams
+        into the same staging directory, on the child's own write thread (threads do not survive a fork), and
+        record nothing of the parent's. End with `finish_part`; the parent merges it with `merge_part`."""
+        self.streams, self.warnings, self.qa, self._tables = {}, [], {}, {}
+        self._writes = BackgroundWrites()
+
+    def finish_part(self) -> ShardPart:
+        """Close the child's tables and wait until its files are on disk; what the parent merges."""
+        self._close_tables()
+        if self._writes is not None:
+            self._writes.wait()
+            self._writes.close()
+            self._writes = None
+        return ShardPart(self.streams, self.warnings)
+
+    def merge_part(self, part: ShardPart) -> None:
+        """Adopt a child's streams and warnings (`start_part`); a stream both wrote is an error."""
+        both = sorted(set(part.streams) & set(self.streams))
+        if both:
+            raise ShardError(f"streams {both} written by two processes; each stream must have one writer")
+        self.streams.update(part.streams)
+        self.warnings.extend(part.warnings)
+
+    def _close_tables(self) -> None:
         for name, writer in self._tables.items():
             writer.close()
             rec = self.streams[name]
             rec.files, rec.rows = list(writer.parts), writer.rows
+
+    def _commit(self, writes: BackgroundWrites | None) -> None:
+        self._close_tables()
         if writes is not None:
             writes.wait()  # every part and shard on disk before the manifest says the output is complete
         manifest = {

@@ -13,7 +13,8 @@ topic is counted as skipped. Topics of unknown types are counted and never deser
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
@@ -37,6 +38,36 @@ log = logging.getLogger(__name__)
 # Ouster metadata of a LiDAR route: (JSON text, where it came from), or None when there is none.
 MetadataLookup = Callable[[Route], tuple[str, str] | None]
 Deserialize = Callable[[bytes, str], Any]
+
+
+@dataclass
+class PassResult:
+    """What a pass over (some of) a bag's topics found: stream -> report and routes, every topic seen (topic ->
+    msgtype), topics of unknown types (topic -> {msgtype, messages}), writer-creation warnings and streams that
+    failed (stream -> error)."""
+
+    reports: dict[str, StreamReport] = field(default_factory=dict)
+    routes: dict[str, list[Route]] = field(default_factory=dict)
+    topics: dict[str, str] = field(default_factory=dict)
+    unknown: dict[str, dict[str, Any]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+
+    @staticmethod
+    def merge(parts: Iterable[PassResult]) -> PassResult:
+        """The results of passes over disjoint sets of streams as one (warnings sorted: a fixed order whatever
+        the split)."""
+        out = PassResult()
+        for part in parts:
+            out.reports |= part.reports
+            out.routes |= part.routes
+            out.topics |= part.topics
+            out.unknown |= part.unknown
+            out.warnings += part.warnings
+            out.failed |= part.failed
+        out.warnings.sort()
+        out.failed = dict(sorted(out.failed.items()))
+        return out
 
 
 class Dispatcher:
@@ -103,8 +134,9 @@ class Dispatcher:
                 self.failed[handler.stream] = str(err)
                 handler.skip(topic, index, log_time_ns, "stream_failed", str(err))
 
-    def finish(self) -> dict[str, StreamReport]:
-        """Release held messages, finish every writer; returns stream -> merged report (counts summed)."""
+    def finish(self) -> PassResult:
+        """Release held messages, finish every writer; the pass's result (a stream's report sums the counts of
+        its writers)."""
         for topic, buffer in self._reorder.items():
             for item in buffer.drain():
                 self._deliver(topic, self._handlers[topic], *item)
@@ -119,7 +151,7 @@ class Dispatcher:
                 held = self._reorder.get(topic)
                 topics[topic] = entry | {"reordered": held.reordered if held else 0, "late": held.late if held else 0}
             merged.info.update({k: v for k, v in part.info.items() if k != "topics"})
-        return reports
+        return PassResult(reports, self.routes, self.topics, self.unknown, self.warnings, self.failed)
 
     # ------------------------------------------------------------------------------------------ writers
     def _create(self, topic: str, msgtype: str) -> list[StreamHandler]:

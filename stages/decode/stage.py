@@ -45,7 +45,8 @@ from pipeline.shards import ShardWriter
 from pipeline.stage_contract import StageInputs
 from stages.decode import STAGE
 from stages.decode.codecs.ouster_pcap import PcapReadReport, metadata_beside, read_pcap_packets
-from stages.decode.dispatcher import Dispatcher
+from stages.decode.dispatcher import Dispatcher, PassResult
+from stages.decode.parallel import TopicLoad, decode_processes, partition, run_passes
 from stages.decode.params import DecodeParams
 from stages.decode.router import KIND_BY_MSGTYPE, Route, TopicRouter
 from stages.decode.writers.lidar import LidarStream
@@ -181,18 +182,21 @@ class _Session:
                 self.qa["input"]["topics"] = {t: {"msgtype": s.msgtype, "messages": s.count}
                                               for t, s in summary.items()}
                 self._read_bag_metadata(bag, topics)
-            dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
-                                    self._video_time_base())
             wanted = None if bag.is_salvage else [t for t, m in topics.items() if self.router.route(t, m)]
-            total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
-            try:
-                for msg in progress(bag.messages(wanted, raw=True), total=total, desc=f"decode {path.name}",
-                                    unit="msg"):
-                    dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
-            except BagTruncatedError as err:
-                self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
-                                         "lost": err.lost}
-                self._damage(f"bag truncated: {err}")
+            if wanted is None:
+                result = self._pass(bag, None, topics)
+            else:
+                counts = self.qa["input"]["topics"]
+                loads = [TopicLoad(route, counts[t]["messages"]) for t in wanted
+                         if (route := self.router.route(t, topics[t])) is not None]
+                groups = partition(loads, decode_processes())
+                warned = len(self.shards.warnings)
+                if len(groups) > 1:
+                    result = run_passes(groups, lambda group: self._pass_in_child(path, group, topics),
+                                        self.shards)
+                else:
+                    result = self._pass(bag, wanted, topics)
+                self.shards.warnings[warned:] = sorted(self.shards.warnings[warned:])  # whatever the split
             unsupported = bag.unsupported
             if unsupported:
                 self.qa["unsupported_topics"] = {}
@@ -209,21 +213,41 @@ class _Session:
         listed = self.qa["input"].get("topics", {})
         unknown = {t: dict(listed[t]) for t, m in topics.items()
                    if not self.router.route(t, m) and t not in self.qa.get("unsupported_topics", {})}
-        self.qa["unknown_topics"] = dict(sorted((unknown | dispatcher.unknown).items()))
-        self._check_rig(dispatcher.topics)
-        for line in dispatcher.warnings:
+        self.qa["unknown_topics"] = dict(sorted((unknown | result.unknown).items()))
+        self._check_rig(result.topics)
+        for line in result.warnings:
             self._damage(line)
-        for stream, error in dispatcher.failed.items():
+        for stream, error in result.failed.items():
             self._damage(f"{stream}: decoding stopped: {error}")
-        self.reports = dispatcher.finish()
-        self.routes = dispatcher.routes
+        self.reports = result.reports
+        self.routes = result.routes
         not_decoded = {t: e for t, e in self.qa["unknown_topics"].items() if t not in self._bag_metadata}
         if not_decoded:  # (an Ouster metadata topic was read for its JSON)
             self.shards.warn("topics of types decode does not know, not decoded: " + ", ".join(
                 f"{t} ({e['msgtype']}, {e['messages']} messages)" for t, e in not_decoded.items()))
         if not self.reports:
-            seen = ", ".join(f"{t} ({m})" for t, m in sorted(dispatcher.topics.items())) or "none"
+            seen = ", ".join(f"{t} ({m})" for t, m in sorted(result.topics.items())) or "none"
             self._damage(f"{path}: no decodable stream in the bag (topics: {seen})")
+
+    def _pass(self, bag: BagReader, wanted: list[str] | None, topics: dict[str, str]) -> PassResult:
+        """One pass over the `wanted` topics of an open bag (all when None: a damaged bag read sequentially)."""
+        dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
+                                self._video_time_base())
+        total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
+        try:
+            for msg in progress(bag.messages(wanted, raw=True), total=total, desc=f"decode {bag.path.name}",
+                                unit="msg"):
+                dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
+        except BagTruncatedError as err:
+            self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
+                                     "lost": err.lost}
+            self._damage(f"bag truncated: {err}")
+        return dispatcher.finish()
+
+    def _pass_in_child(self, path: Path, wanted: list[str], topics: dict[str, str]) -> PassResult:
+        """`_pass` over `wanted` with the bag opened anew (a forked child must not share the parent's reader)."""
+        with BagReader(path) as bag:
+            return self._pass(bag, wanted, topics)
 
     def decode_pcap(self, path: Path) -> None:
         """LiDAR only: every UDP datagram of an Ouster pcap, in file order, capture time as record time."""
