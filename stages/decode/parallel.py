@@ -90,8 +90,8 @@ def partition(loads: list[TopicLoad], processes: int) -> list[list[str]]:
     return [groups[i] for i in order if groups[i]]
 
 
-def run_passes(groups: list[list[str]], one_pass: Pass, shards: ShardWriter) -> PassResult:
-    """`one_pass` over each group of topics: the first here, the others in forked children; merged results.
+def run_passes(groups: list[list[str]], here: Pass, forked: Pass, shards: ShardWriter) -> PassResult:
+    """A pass over each group of topics, the first `here`, the others `forked` in children; merged results.
 
     A child that raises re-raises its error here (an `OctoError` as itself, anything else as a
     `DecodeProcessError` with the child's traceback); the other children are stopped.
@@ -101,11 +101,11 @@ def run_passes(groups: list[list[str]], one_pass: Pass, shards: ShardWriter) -> 
     try:
         for topics in groups[1:]:
             receive, send = ctx.Pipe(duplex=False)
-            process = ctx.Process(target=_child, args=(send, one_pass, topics, shards), name="octo-decode")
+            process = ctx.Process(target=_child, args=(send, forked, topics, shards), name="octo-decode")
             process.start()
             send.close()
             children.append((process, receive, topics))
-        results = [one_pass(groups[0])]
+        results = [here(groups[0])]
         for process, receive, topics in children:
             result, part = _receive(process, receive, topics)
             shards.merge_part(part)

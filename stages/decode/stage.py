@@ -4,9 +4,11 @@ Input: a rosbag2 directory (mcap or sqlite3), a bare `.mcap`, a ROS 1 `.bag`, or
 only; its metadata JSON defaults to the `.json` with the pcap's stem beside it). The bag is read once, over
 every topic of a known type, in record order, and each message is dispatched by topic to its stream writer
 (`stages.decode.router` says which, `stages.decode.dispatcher` feeds it; the writers are in
-`stages.decode.writers`). Output: one shard directory, `<out>/<stream>/...`, and `<out>/_manifest.json` listing every
-stream with its type, sensor and role, counts, time range, rate, gaps and skipped messages; `qa` holds the
-input summary (topics, unknown types, truncation, missing rig topics) and `qa.input_damage` the problems found.
+`stages.decode.writers`); an indexed bag's streams are split over forked processes, each reading only its own
+topics (`stages.decode.parallel`, `OCTO_DECODE_PROCESSES`). Output: one shard directory, `<out>/<stream>/...`,
+and `<out>/_manifest.json` listing every stream with its type, sensor and role, counts, time range, rate, gaps
+and skipped messages; `qa` holds the input summary (topics, unknown types, truncation, missing rig topics) and
+`qa.input_damage` the problems found.
 
 Policy on bad input (nothing crashes, nothing disappears silently):
 
@@ -192,8 +194,8 @@ class _Session:
                 groups = partition(loads, decode_processes())
                 warned = len(self.shards.warnings)
                 if len(groups) > 1:
-                    result = run_passes(groups, lambda group: self._pass_in_child(path, group, topics),
-                                        self.shards)
+                    result = run_passes(groups, lambda group: self._pass(bag, group, topics),
+                                        lambda group: self._pass_in_child(path, group, topics), self.shards)
                 else:
                     result = self._pass(bag, wanted, topics)
                 self.shards.warnings[warned:] = sorted(self.shards.warnings[warned:])  # whatever the split

@@ -73,7 +73,7 @@ def _pass(group: list[str]) -> PassResult:
 
 def test_results_of_children_are_merged(tmp_path: Path) -> None:
     with ShardWriter(tmp_path / "out", "decode", {}) as shards:
-        result = run_passes([["/a"], ["/b"], ["/c"]], _pass, shards)
+        result = run_passes([["/a"], ["/b"], ["/c"]], _pass, _pass, shards)
     assert sorted(result.reports) == ["/a", "/b", "/c"] and sorted(result.topics) == ["/a", "/b", "/c"]
 
 
@@ -84,5 +84,5 @@ def test_results_of_children_are_merged(tmp_path: Path) -> None:
 ])
 def test_a_failing_child_fails_the_decode(tmp_path: Path, topic: str, error: type, text: str) -> None:
     with pytest.raises(error, match=text), ShardWriter(tmp_path / "out", "decode", {}) as shards:
-        run_passes([["/a"], [topic]], _pass, shards)
+        run_passes([["/a"], [topic]], _pass, _pass, shards)
     assert not (tmp_path / "out").exists()  # nothing half-written taken as complete
