@@ -21,9 +21,11 @@ def bars_enabled() -> bool:
     return sys.stderr.isatty() and not os.environ.get("CI")
 
 
-def progress(iterable: Iterable[T], total: float | None = None, desc: str = "", unit: str = "it") -> Iterator[T]:
-    """`iterable`, with a progress bar on a terminal (see the module docstring)."""
+def progress(iterable: Iterable[T], total: float | None = None, desc: str = "", unit: str = "it",
+             position: int = 0) -> Iterator[T]:
+    """`iterable`, with a progress bar on a terminal (see the module docstring); `position`: its line, when
+    several processes show bars at once."""
     if not bars_enabled():
         yield from iterable
         return
-    yield from tqdm(iterable, total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True)
+    yield from tqdm(iterable, total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True, position=position)

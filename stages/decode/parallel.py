@@ -38,8 +38,8 @@ COST_US_PER_MESSAGE = {"events": 90, "lidar_packets": 80, "video": 90}  # every 
 OTHER_COST_US = 30
 _CAMERA_KINDS = ("video", "image_meta")
 
-# A pass over some topics of the bag, in the calling process: topics -> result.
-Pass = Callable[[list[str]], PassResult]
+# A pass over some topics of the bag, in the calling process: (topics, process number; 0 = the parent) -> result.
+Pass = Callable[[list[str], int], PassResult]
 
 
 class DecodeProcessError(OctoError):
@@ -99,13 +99,13 @@ def run_passes(groups: list[list[str]], here: Pass, forked: Pass, shards: ShardW
     ctx = multiprocessing.get_context("fork")
     children: list[tuple[ForkProcess, Connection, list[str]]] = []
     try:
-        for topics in groups[1:]:
+        for number, topics in enumerate(groups[1:], start=1):
             receive, send = ctx.Pipe(duplex=False)
-            process = ctx.Process(target=_child, args=(send, forked, topics, shards), name="octo-decode")
+            process = ctx.Process(target=_child, args=(send, forked, topics, number, shards), name="octo-decode")
             process.start()
             send.close()
             children.append((process, receive, topics))
-        results = [here(groups[0])]
+        results = [here(groups[0], 0)]
         for process, receive, topics in children:
             result, part = _receive(process, receive, topics)
             shards.merge_part(part)
@@ -119,12 +119,12 @@ def run_passes(groups: list[list[str]], here: Pass, forked: Pass, shards: ShardW
     return PassResult.merge(results)
 
 
-def _child(send: Connection, one_pass: Pass, topics: list[str], shards: ShardWriter) -> None:
+def _child(send: Connection, one_pass: Pass, topics: list[str], number: int, shards: ShardWriter) -> None:
     """A forked child: the pass over `topics`, its streams written as a part of the parent's output."""
     with send:
         try:
             shards.start_part()
-            result = one_pass(topics)
+            result = one_pass(topics, number)
             send.send(("ok", result, shards.finish_part()))
         except OctoError as err:
             send.send(("octo_error", _portable(err), traceback.format_exc()))

@@ -186,7 +186,7 @@ class _Session:
                 self._read_bag_metadata(bag, topics)
             wanted = None if bag.is_salvage else [t for t, m in topics.items() if self.router.route(t, m)]
             if wanted is None:
-                result = self._pass(bag, None, topics)
+                result = PassResult.merge([self._pass(bag, None, topics)])
             else:
                 counts = self.qa["input"]["topics"]
                 loads = [TopicLoad(route, counts[t]["messages"]) for t in wanted
@@ -194,10 +194,11 @@ class _Session:
                 groups = partition(loads, decode_processes())
                 warned = len(self.shards.warnings)
                 if len(groups) > 1:
-                    result = run_passes(groups, lambda group: self._pass(bag, group, topics),
-                                        lambda group: self._pass_in_child(path, group, topics), self.shards)
+                    result = run_passes(groups, lambda group, _: self._pass(bag, group, topics),
+                                        lambda group, number: self._pass_in_child(path, group, topics, number),
+                                        self.shards)
                 else:
-                    result = self._pass(bag, wanted, topics)
+                    result = PassResult.merge([self._pass(bag, wanted, topics)])
                 self.shards.warnings[warned:] = sorted(self.shards.warnings[warned:])  # whatever the split
             unsupported = bag.unsupported
             if unsupported:
@@ -231,14 +232,15 @@ class _Session:
             seen = ", ".join(f"{t} ({m})" for t, m in sorted(result.topics.items())) or "none"
             self._damage(f"{path}: no decodable stream in the bag (topics: {seen})")
 
-    def _pass(self, bag: BagReader, wanted: list[str] | None, topics: dict[str, str]) -> PassResult:
-        """One pass over the `wanted` topics of an open bag (all when None: a damaged bag read sequentially)."""
+    def _pass(self, bag: BagReader, wanted: list[str] | None, topics: dict[str, str], bar_line: int = 0) -> PassResult:
+        """One pass over the `wanted` topics of an open bag (all when None: a damaged bag read sequentially); its
+        progress bar (on a terminal) on line `bar_line`, one per process."""
         dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
                                 self._video_time_base())
         total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
         try:
             for msg in progress(bag.messages(wanted, raw=True), total=total, desc=f"decode {bag.path.name}",
-                                unit="msg"):
+                                unit="msg", position=bar_line):
                 dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
         except BagTruncatedError as err:
             self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
@@ -246,10 +248,10 @@ class _Session:
             self._damage(f"bag truncated: {err}")
         return dispatcher.finish()
 
-    def _pass_in_child(self, path: Path, wanted: list[str], topics: dict[str, str]) -> PassResult:
+    def _pass_in_child(self, path: Path, wanted: list[str], topics: dict[str, str], number: int) -> PassResult:
         """`_pass` over `wanted` with the bag opened anew (a forked child must not share the parent's reader)."""
         with BagReader(path) as bag:
-            return self._pass(bag, wanted, topics)
+            return self._pass(bag, wanted, topics, bar_line=number)
 
     def decode_pcap(self, path: Path) -> None:
         """LiDAR only: every UDP datagram of an Ouster pcap, in file order, capture time as record time."""

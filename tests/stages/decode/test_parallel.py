@@ -61,7 +61,7 @@ def test_process_count_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> 
             decode_processes()
 
 
-def _pass(group: list[str]) -> PassResult:
+def _pass(group: list[str], _number: int) -> PassResult:
     if group == ["/bag_error"]:
         raise BagError("/x.mcap: MCAP chunk at byte 7: CRC mismatch")
     if group == ["/dies"]:
