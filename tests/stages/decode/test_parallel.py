@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from pathlib import Path
 
@@ -22,13 +23,17 @@ def _digests(directory: Path) -> dict[str, str]:
             for p in sorted(directory.rglob("*")) if p.is_file()}
 
 
-def test_two_processes_write_what_one_writes(mini_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("run", ["mini_run", "mini_faults_run"])  # the faults: skipped messages, quarantines
+def test_two_processes_write_what_one_writes(run: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             request: pytest.FixtureRequest) -> None:
+    recording = request.getfixturevalue(run)
     monkeypatch.setenv(PROCESSES_ENV, "1")
-    one = _digests(decode_run(mini_run, tmp_path / "one"))
+    one = decode_run(recording, tmp_path / "one")
     monkeypatch.setenv(PROCESSES_ENV, "2")
-    two = _digests(decode_run(mini_run, tmp_path / "two"))
-    assert len(one) > 100 and "_manifest.json" in one
-    assert one == two  # every shard and the manifest, byte for byte
+    two = decode_run(recording, tmp_path / "two")
+    assert len(_digests(one)) > 50 and _digests(one) == _digests(two)  # every shard and the manifest, byte for byte
+    if run == "mini_faults_run":
+        assert json.loads((two / "_manifest.json").read_text())["qa"]["input_damage"]  # warnings to merge
 
 
 def _load(topic: str, kind: str, stream: str, messages: int) -> TopicLoad:
