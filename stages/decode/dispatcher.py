@@ -43,8 +43,8 @@ Deserialize = Callable[[bytes, str], Any]
 @dataclass
 class PassResult:
     """What a pass over (some of) a bag's topics found: stream -> report and routes, every topic seen (topic ->
-    msgtype), topics of unknown types (topic -> {msgtype, messages}), writer-creation warnings and streams that
-    failed (stream -> error)."""
+    msgtype), topics of unknown types (topic -> {msgtype, messages}), writer-creation warnings (sorted) and
+    streams that failed (stream -> error, sorted by stream)."""
 
     reports: dict[str, StreamReport] = field(default_factory=dict)
     routes: dict[str, list[Route]] = field(default_factory=dict)
@@ -151,7 +151,8 @@ class Dispatcher:
                 held = self._reorder.get(topic)
                 topics[topic] = entry | {"reordered": held.reordered if held else 0, "late": held.late if held else 0}
             merged.info.update({k: v for k, v in part.info.items() if k != "topics"})
-        return PassResult(reports, self.routes, self.topics, self.unknown, self.warnings, self.failed)
+        return PassResult(reports, self.routes, self.topics, self.unknown, sorted(self.warnings),
+                          dict(sorted(self.failed.items())))  # the order PassResult.merge gives
 
     # ------------------------------------------------------------------------------------------ writers
     def _create(self, topic: str, msgtype: str) -> list[StreamHandler]:

@@ -186,7 +186,7 @@ class _Session:
                 self._read_bag_metadata(bag, topics)
             wanted = None if bag.is_salvage else [t for t, m in topics.items() if self.router.route(t, m)]
             if wanted is None:
-                result = PassResult.merge([self._pass(bag, None, topics)])
+                result = self._pass(bag, None, topics)
             else:
                 counts = self.qa["input"]["topics"]
                 loads = [TopicLoad(route, counts[t]["messages"]) for t in wanted
@@ -198,7 +198,7 @@ class _Session:
                                         lambda group, number: self._pass_in_child(path, group, topics, number),
                                         self.shards)
                 else:
-                    result = PassResult.merge([self._pass(bag, wanted, topics)])
+                    result = self._pass(bag, wanted, topics)
                 self.shards.warnings[warned:] = sorted(self.shards.warnings[warned:])  # whatever the split
             unsupported = bag.unsupported
             if unsupported:
