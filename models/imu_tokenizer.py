@@ -1,13 +1,13 @@
 """FSQ tokenizer for IMU windows (the paper's "ConvAttn + TF-4", appendix "IMU tokenization architecture").
 
-x (B, 6, T) float32 standardised accelerometer + gyroscope (paper: T = 640 samples, 1.6 s at 400 Hz) is cut into
-T / chunk chunks (16 of 40 samples). Encoder, per chunk: 3 Conv1d layers, kernel 5, dilations 1, 2, 4, channels
-6 -> conv_width -> dim -> dim (paper preset 6-64-128-128: the paper lists three layers but only the channel counts
-"6, 64, 128", so the third layer keeps 128; receptive field 29 samples, inside a chunk), attention pooling with a
-learned query into one token, RMSNorm. Then a TF with 1-D RoPE across chunks, Linear to the FSQ latent, FSQ.
-Decoder: Linear up, TF with 1-D RoPE, a per-chunk Linear that turns each token into `conv_width` features for each
-of its samples, a 1-D sinusoidal positional encoding over the whole window, and 3 dilated Conv1d layers
-(dilations 4, 2, 1, kernel 5) to the 6-channel series (B, 6, T).
+x (B, 6, T) float32 accelerometer + gyroscope, each window's mean removed and fixed-scaled (paper: T = 640 samples,
+1.6 s at 400 Hz), is cut into T / chunk chunks (16 of 40 samples). Encoder, per chunk: 3 Conv1d layers, kernel 5,
+dilations 1, 2, 4, channels 6 -> conv_width -> dim -> dim (paper preset 6-64-128-128: the paper lists three layers
+but only the channel counts "6, 64, 128", so the third layer keeps 128; receptive field 29 samples, inside a chunk),
+attention pooling with a learned query into one token, RMSNorm. Then a TF with 1-D RoPE across chunks, Linear to the
+FSQ latent, FSQ. Decoder: Linear up, TF with 1-D RoPE, a per-chunk Linear that turns each token into `conv_width`
+features for each of its samples, a 1-D sinusoidal positional encoding over the whole window, and 3 dilated Conv1d
+layers (dilations 4, 2, 1, kernel 5) to the 6-channel series (B, 6, T).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Conventions (targets as the tokenizers see them; predictions are raw decoder out
 * LiDAR target (B, 2, H, W): channel 0 log(range_m) (0 where invalid), channel 1 validity 0/1. The prediction is
   (log-range, validity logit). Total = L1 on log-range over valid pixels + SiLog (lambda 0.85) over valid pixels +
   BCE-with-logits on validity over all pixels, each with weight 1.
-* IMU (B, 6, T) standardised: L1.
+* IMU (B, 6, T) mean-removed and fixed-scaled (`stages.windows.api.model_input`): L1.
 """
 
 from __future__ import annotations

@@ -6,13 +6,14 @@ ConvAttn + TF-4 d=128, 4 heads, MLP 2, batch 2048; FSQ [8,8,8,8,5]; 60 epochs, l
 bf16-mixed, grad clip 0.5, EMA 0.999. Not in the paper, chosen here: CNN decoder width 256 (stages 256/128/64), IMU
 conv width 64 (encoder 6-64-128-128, decoder features 64), weight decay 0.05.
 
-`tiny`: the same patch sizes and code paths with d=64, depth 2, 4 heads, CNN width 32 (LiDAR 16), inputs RGB
-3x64x64 (4x4 grid), events 3x48x48 (4x4), LiDAR 2x64x256 (the mini Ouster's 64x1024 cropped to the forward 90 deg;
-8x16 grid), IMU 6x640, float32. One training step (forward, loss, backward, Muon + AdamW step, grad clip, EMA
+`tiny`: the same patch sizes and code paths with d=64, depth 2, 4 heads, CNN width 32 (LiDAR 16), inputs RGB 3x64x64
+(4x4 grid), events 3x48x48 (4x4), LiDAR 2x64x256 (the mini Ouster's 64x1024 cropped to the forward 90 deg; 8x16
+grid), IMU 6x640, float32; the IMU windows augmented in training (its few windows are learnt by heart otherwise:
+`stages.train_tokenizer.augment`). One training step (forward, loss, backward, Muon + AdamW step, grad clip, EMA
 update) at batch 8, torch 2.13, on the shared 2-core CI VM at load average 2.6-3.5 (other jobs running), fastest of
-20 steps: 1 thread: RGB 66 ms, events 51-59 ms, LiDAR 144-233 ms, IMU 50 ms. 2 threads on that contended VM: RGB
-162 ms, events 219 ms, LiDAR 600 ms, IMU 40 ms, with medians up to 2.4 s (OpenMP threads spin-waiting for a core
-another job holds); on a shared VM train the tiny preset with 1 thread (or OMP_WAIT_POLICY=PASSIVE).
+20 steps: 1 thread: RGB 66 ms, events 51-59 ms, LiDAR 144-233 ms, IMU 50 ms. 2 threads on that contended VM: RGB 162
+ms, events 219 ms, LiDAR 600 ms, IMU 40 ms, with medians up to 2.4 s (OpenMP threads spin-waiting for a core another
+job holds); on a shared VM train the tiny preset with 1 thread (or OMP_WAIT_POLICY=PASSIVE).
 
 For the IMU, ``input_hw`` is (channels, samples) and ``patch`` is (channels, chunk): a chunk spans every channel,
 so the token grid is (1, n_chunks) and ``tokens_per_window`` works alike for all modalities.
@@ -60,6 +61,7 @@ class TokenizerConfig:
     epochs: int = 60
     max_steps: int | None = None  # None: epochs x batches per epoch
     precision: Literal["bf16-mixed", "32"] = "bf16-mixed"
+    augment: bool = False  # IMU: sign flips, time reversal, gains on training windows (train_tokenizer.augment)
 
     def __post_init__(self) -> None:
         (h, w), (ph, pw) = self.input_hw, self.patch
@@ -108,7 +110,7 @@ def _tiny(
 ) -> TokenizerConfig:
     return TokenizerConfig(
         modality, channels, channels, hw, patch, dim=64, enc_depth=2, dec_depth=2, heads=4, mlp_ratio=2.0,
-        cnn_width=width, batch_size=8, epochs=3, precision="32",
+        cnn_width=width, batch_size=8, epochs=3, precision="32", augment=modality == "imu",
     )  # fmt: skip
 
 

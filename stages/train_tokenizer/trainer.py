@@ -9,6 +9,8 @@ so a killed and resumed run takes the same steps as an uninterrupted one (`StepS
 
 Precision: bf16 autocast when the preset asks for `bf16-mixed` and the device is CUDA with bf16 support; float32
 otherwise (on CPU bf16 autocast is slower than float32 and the tiny preset is float32 anyway).
+Augmentation: when the config asks for it (the tiny IMU preset), `augment.augment_imu` on each training batch,
+its draws seeded by (seed, step, rank).
 DDP: under `torchrun` (WORLD_SIZE > 1) each rank trains on its DistributedSampler share (nccl on CUDA, gloo on
 CPU); rank 0 saves the checkpoints.
 """
@@ -34,6 +36,7 @@ from models.losses import reconstruction_loss
 from models.optim import EMA, build_optimizers
 from models.presets import TokenizerConfig
 from pipeline.errors import OctoError
+from stages.train_tokenizer.augment import augment_imu, step_generator
 from stages.windows.api import FrameDataset
 
 CHECKPOINT = "checkpoint.pt"
@@ -157,6 +160,8 @@ def train(model: nn.Module, data: FrameDataset, run: Run, device: torch.device, 
     batches = iter(loader)
     while step < stop:
         x = fit_input(next(batches)[0].to(device), config)
+        if config.augment:
+            x = augment_imu(x, step_generator(run.seed, step, _rank()))
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
             pred = net(x)[0]
         loss, _ = reconstruction_loss(config.modality, pred.float(), x)

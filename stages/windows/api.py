@@ -11,8 +11,14 @@ reads only its own window's bytes, so memory stays bounded whatever the number o
 Model inputs (`model_input`): RGB uint8 -> float32 in [-1, 1]; events the filter-bank values divided by the
 training split's per-channel RMS (no offset: 0 stays "no activity"; the bank's values are sparse and about 0.05
 RMS, so unscaled they would reach the tokenizer 10x weaker than the other modalities); LiDAR range (H, Wc) -> 2
-channels (log range in m, 0 where there is no return; validity 0/1); IMU (T, 6) -> (6, T) standardised with the
-training split's per-channel mean and standard deviation. `input_statistics` computes both scalings.
+channels (log range in m, 0 where there is no return; validity 0/1); IMU (T, 6) -> (6, T) with each window's own
+per-channel mean removed, then divided by a fixed per-channel scale: the RMS of the mean-removed training windows.
+That is the paper's "we regress upon the time series after removing the mean and applying a fixed normalization
+to the dataset" (section 3.2), read as the window's mean (our assumption: the text does not say which mean). So the
+IMU tokens carry a window's dynamics, not its offset (gravity, biases, a steady turn rate): with a dataset-wide
+mean instead, a held-out turn faster than any in the training split lies outside what the tokenizer learned to
+reconstruct (mini seed 0: held-out gyro z 9.6 standard deviations off the training mean). `input_statistics`
+computes both scalings.
 `FrameDataset` gives each distinct frame of a split once: windows overlap (training windows share 5 of their
 8 frames), so frames are keyed by (sequence, slot time) and repeats are dropped; IMU items are whole windows.
 """
@@ -108,21 +114,27 @@ def model_input(modality: Modality, array: np.ndarray, stats: Stats | None = Non
         log_range = np.where(valid, np.log(np.where(valid, array, 1.0)), 0.0)
         return torch.from_numpy(np.stack([log_range, valid]).astype(np.float32))
     assert stats is not None
-    return torch.from_numpy(((array - stats[0]) / stats[1]).T.astype(np.float32).copy())
+    return torch.from_numpy(((_mean_removed(array) - stats[0]) / stats[1]).T.astype(np.float32).copy())
+
+
+def _mean_removed(imu: np.ndarray) -> np.ndarray:
+    """(T, 6) IMU window -> (T, 6) float64 minus its own per-channel mean."""
+    imu = imu.astype(np.float64)
+    return imu - imu.mean(axis=0)
 
 
 def input_statistics(windows: Sequence[Windows], modality: Modality, split: str = "train") -> Stats | None:
-    """The (mean, std) per channel a modality's inputs are scaled with, from the windows of `split`: IMU mean and
-    standard deviation (6,) over every sample; events zero and the RMS (C,) over every pixel of the distinct
-    frames; None for RGB and LiDAR (fixed scalings). Each std is floored at 1e-6."""
+    """The (mean, std) per channel a modality's inputs are scaled with, from the windows of `split`: IMU zero and
+    the RMS (6,) over every sample of the windows with each window's own mean removed; events zero and the RMS (C,)
+    over every pixel of the distinct frames; None for RGB and LiDAR (fixed scalings). Each std is floored at 1e-6."""
     if modality not in SCALED:
         return None
     ds = WindowDataset(windows, split, arrays=(FRAME_ARRAY[modality],))
     if len(ds) == 0:
         raise OctoError(f"no {split} windows in {[str(o.directory) for o in ds.arrays.outputs]}")
     if modality == "imu":
-        imu = np.concatenate([ds[i]["imu"].numpy() for i in range(len(ds))]).astype(np.float64)
-        return imu.mean(axis=0), np.maximum(imu.std(axis=0), 1e-6)
+        imu = np.concatenate([_mean_removed(ds[i]["imu"].numpy()) for i in range(len(ds))])
+        return np.zeros(imu.shape[1]), np.maximum(np.sqrt((imu ** 2).mean(axis=0)), 1e-6)
     sq, n, seen = None, 0, set()
     for i in range(len(ds)):
         row = ds.rows[i]

@@ -7,7 +7,7 @@ weights or an EMA that still holds them score at or above 1: the best input-inde
 the mean frame); the held-out tokens' codebook perplexity is at least `MIN_PERPLEXITY` (a collapsed codebook,
 one code for everything, scores 1; the IMU floor is lower because the mini drive's 16 chunks of a window are
 nearly alike, so few distinct codes are right there). Measured on this sequence at 200 steps: loss over the mean
-frame RGB 0.48, events 0.67, LiDAR 0.63, IMU 0.72; perplexity 21, 9.1, 39, 2.6.
+frame RGB 0.48, events 0.67, LiDAR 0.63, IMU 0.62; perplexity 21, 9.1, 39, 7.4.
 """
 
 from __future__ import annotations

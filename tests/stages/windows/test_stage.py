@@ -116,10 +116,12 @@ def test_frame_datasets_give_distinct_frames_and_work_with_worker_processes(wind
         assert len(set(ds.times)) == len(ds) > 0
         x, prov = ds[0]
         assert x.dtype == torch.float32 and prov["sequence"] == "seed11"
-        if modality in ("events", "imu"):  # scaled to unit RMS / standardised on the training split
+        if modality in ("events", "imu"):  # scaled to unit RMS on the training split
             all_x = torch.stack([ds[i][0] for i in range(len(ds))])
             rms = all_x.pow(2).mean(dim=(0, 2, 3) if modality == "events" else (0, 2)).sqrt()
             torch.testing.assert_close(rms, torch.ones_like(rms), rtol=0.02, atol=0.0)
+        if modality == "imu":  # each window's own mean removed (the paper's "removing the mean")
+            torch.testing.assert_close(all_x.mean(dim=2), torch.zeros(len(ds), 6), rtol=0.0, atol=1e-5)
     rgb = FrameDataset([windows_seed11_run], "train", "rgb")
     assert float(rgb[0][0].min()) >= -1.0 and float(rgb[0][0].max()) <= 1.0
     loader = torch.utils.data.DataLoader(rgb, batch_size=4, num_workers=2)
