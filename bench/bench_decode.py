@@ -10,7 +10,8 @@ stage's `run` call, after the imports, so numba's first-call target set-up and p
   simulated), in one process and in two (`OCTO_DECODE_PROCESSES`), beside a raw rosbags pass over the same bag
   (`AnyReader.messages()`, no deserialisation: the issue's peer) and our raw pass (`BagReader.messages(raw=True)`,
   its MCAP chunk reader), each in a fresh subprocess: walls, CPU and peak PSS (children included; PSS sampled at
-  10 Hz) and the ratio to the rosbags pass (the issue's bound: decode within 3x);
+  10 Hz in one more decode of each kind, since the sampler's /proc reads slow a 2-core decode) and the ratio to
+  the rosbags pass (the issue's bound: decode within 3x);
 - `--full60 DIR`: a 60 s full-rate recording, measured the same way, with the real-time factor (recording
   seconds per wall second; the bound: at least 2x). DIR is `octo simulate --preset full --duration 60
   --no-camera-pixels` output (Ouster 64x2048 at 10 Hz, VectorNav IMU 400 Hz, GPS, CAN, FLIR meta, event trigger
@@ -102,16 +103,18 @@ class _PssPeak:
         return self.peak_mb
 
 
-def _worker_decode(bag: str, rig: str, out: str) -> None:
+def _worker_decode(bag: str, rig: str, out: str, sample_pss: bool) -> None:
+    """One decode; with `sample_pss` its peak PSS too (the sampler's reads of /proc cost the decode CPU, about
+    10 % of a 2-core mini decode, so timed runs go without it)."""
     from stages.decode.params import DecodeParams
     from stages.decode.stage import run
 
-    memory = _PssPeak()
+    memory = _PssPeak() if sample_pss else None
     t0, c0 = time.perf_counter(), _cpu_s()
     rc = run(DecodeParams(), {"bag": Path(bag), "rig": Path(rig), "metadata": None}, Path(out))
     wall = time.perf_counter() - t0
     print(json.dumps({"rc": rc, "wall_s": wall, "cpu_s": _cpu_s() - c0, "maxrss_mb": _peak_rss_mb(),
-                      "pss_mb": memory.stop()}))
+                      "pss_mb": memory.stop() if memory else None}))
 
 
 def _worker_raw_read(bag: str, ours: bool) -> None:
@@ -133,16 +136,24 @@ def _subprocess(*args: str, env: dict[str, str] | None = None) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def _decode_subprocess(sim_dir: Path, out: Path, processes: int | None = None) -> dict:
+def _decode_subprocess(sim_dir: Path, out: Path, processes: int | None = None, sample_pss: bool = False) -> dict:
     env = None if processes is None else {PROCESSES_ENV: str(processes)}
-    return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out), env=env)
+    flag = ["--pss"] if sample_pss else []
+    return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out), *flag, env=env)
+
+
+def _timed_and_peak(sim_dir: Path, out: Path, processes: int | None = None) -> dict:
+    """A timed decode (no PSS sampler) with the peak PSS of a second, sampled, decode."""
+    timed = _decode_subprocess(sim_dir, out, processes)
+    return timed | {"pss_mb": _decode_subprocess(sim_dir, out, processes, sample_pss=True)["pss_mb"]}
 
 
 def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | None = None,
                        pairs: int = 1) -> list[tuple[str, str]]:
     """Rows: a raw rosbags pass over `sim_dir`'s bag, our raw pass, and its decode in one and in two processes,
     each in a fresh subprocess, `pairs` rounds alternating; best walls, and the median of the per-round ratios
-    (the host's load drifts between rounds)."""
+    (the host's load drifts between rounds). Decode rounds are timed without the PSS sampler; the peak PSS comes
+    from one more, sampled, decode of each kind."""
     kinds = {"rosbags raw read": lambda: _subprocess("--raw-worker", str(sim_dir / "bag")),
              "our raw read": lambda: _subprocess("--raw-worker", str(sim_dir / "bag"), "--ours"),
              "decode, 1 process": lambda: _decode_subprocess(sim_dir, out, 1),
@@ -151,6 +162,8 @@ def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | 
     for k in range(pairs):
         order = list(kinds) if k % 2 == 0 else list(reversed(kinds))
         runs.append({kind: kinds[kind]() for kind in order})
+    peak_pss = {kind: _decode_subprocess(sim_dir, out, int(kind.split()[1]), sample_pss=True)["pss_mb"]
+                for kind in kinds if kind.startswith("decode")}
     mb = _bag_bytes(sim_dir / "bag") / 1e6
     manifest = json.loads((out / "_manifest.json").read_text())
     streams = manifest["streams"]
@@ -163,7 +176,7 @@ def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | 
         if "messages" in best:
             rows.append((f"{kind}, {name} ({mb:.0f} MB, {best['messages']} messages)", text))
             continue
-        text += (f", peak PSS {best['pss_mb']:.0f} MB (parent's RSS {best['maxrss_mb']:.0f} MB), "
+        text += (f", peak PSS {peak_pss[kind]:.0f} MB (parent's RSS {best['maxrss_mb']:.0f} MB), "
                  f"{scans / best['wall_s']:.0f} scans/s and "
                  f"{n_cd / best['wall_s'] / 1e6:.2f} Mev/s end to end")
         rows.append((f"{kind}, {name}", text))
@@ -401,11 +414,12 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--pcap-only", action="store_true", help="only our pcap reader vs ouster-sdk's")
     parser.add_argument("--worker", nargs=3, metavar=("BAG", "RIG", "OUT"), help=argparse.SUPPRESS)
+    parser.add_argument("--pss", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--raw-worker", metavar="BAG", help=argparse.SUPPRESS)
     parser.add_argument("--ours", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        _worker_decode(*args.worker)
+        _worker_decode(*args.worker, sample_pss=args.pss)
         return
     if args.raw_worker:
         _worker_raw_read(args.raw_worker, args.ours)
@@ -419,7 +433,7 @@ def main() -> None:
         mini = args.mini or _simulate("mini", 8.0, tmp_dir / "mini")
         for duration in (30.0, 60.0):
             sim = _simulate("sync", duration, tmp_dir / f"sync{int(duration)}")
-            r = _decode_subprocess(sim, tmp_dir / f"out_sync{int(duration)}")
+            r = _timed_and_peak(sim, tmp_dir / f"out_sync{int(duration)}")
             mb = _bag_bytes(sim / "bag") / 1e6
             rows.append((f"decode, sync {duration:.0f} s bag ({mb:.1f} MB)",
                          f"{r['wall_s']:.2f} s, {mb / r['wall_s']:.1f} MB/s, peak PSS {r['pss_mb']:.0f} MB"))
