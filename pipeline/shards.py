@@ -96,11 +96,16 @@ def arrow_array(values: Any, type_: pa.DataType) -> pa.Array | pa.ChunkedArray:
     A 1-D numpy array of exactly the type's numpy dtype (or Python numbers that convert to it exactly) goes in
     through its buffer, and a list of bytes (binary) or str (string) through offsets and one data buffer, not
     through `pa.array`: the first `pa.array` call of a process imports pandas (0.5 s of every stage command that
-    writes a table, a sixth of a mini decode). Anything else (other dtypes, nulls, lists, structs) goes through
+    writes a table, a sixth of a mini decode); rows of a fixed-size list (covariances) as one flat child array.
+    Anything else (other dtypes, nulls, lists, structs) goes through
     `pa.array` and a safe cast (an out-of-range or truncating conversion raises ArrowInvalid).
     """
     if isinstance(values, pa.Array | pa.ChunkedArray):
         return values if values.type == type_ else values.cast(type_, safe=True)
+    if pa.types.is_fixed_size_list(type_) and isinstance(values, list | tuple):
+        flat = _fixed_rows(values, type_.list_size)
+        if flat is not None:
+            return pa.FixedSizeListArray.from_arrays(arrow_array(flat, type_.value_type), type_.list_size)
     if (pa.types.is_binary(type_) or pa.types.is_string(type_)) and isinstance(values, list | tuple):
         blobs = _blobs(values, pa.types.is_string(type_))
         if blobs is not None:
@@ -129,6 +134,18 @@ def _blobs(values: list[Any] | tuple[Any, ...], text: bool) -> list[bytes] | Non
         return None
     blobs = [v.encode() for v in values] if text else list(values)
     return blobs if sum(len(b) for b in blobs) < 2**31 else None
+
+
+def _fixed_rows(values: list[Any] | tuple[Any, ...], size: int) -> np.ndarray | None:
+    """Rows of `size` numbers each (numpy arrays or sequences: a message's covariance) as one flat 1-D array, or
+    None when a row has another length or is not numeric."""
+    try:
+        arr = np.asarray(values)
+    except (TypeError, ValueError):  # rows of different lengths
+        return None
+    if arr.ndim != 2 or arr.shape[1] != size or arr.dtype.kind not in "biuf":
+        return None
+    return arr.reshape(-1)
 
 
 def _exact_numbers(values: Any, want: np.dtype) -> np.ndarray | None:

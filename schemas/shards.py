@@ -162,12 +162,18 @@ VIDEO_FRAMES = pa.schema(
     ]
 )
 
+# Covariance matrices of standard messages: fixed-size lists of float64, row-major, as the message holds them.
+COV3 = pa.list_(pa.float64(), 9)
+COV6 = pa.list_(pa.float64(), 36)
+
 IMU = pa.schema(
     [("header_stamp_ns", pa.int64()), ("log_time_ns", pa.int64())]
     + [(f"gyro_{a}_radps", pa.float64()) for a in "xyz"]
     + [(f"accel_{a}_mps2", pa.float64()) for a in "xyz"]
     + [(f"orientation_{a}", pa.float64()) for a in "xyzw"]
     + [("has_orientation", pa.bool_())]  # False where orientation_covariance[0] == -1 (REP 145)
+    # the message's 3x3 covariances, row-major as sent (REP 145: [0] = -1 marks the quantity absent)
+    + [("orientation_covariance_rad2", COV3), ("gyro_covariance_rad2ps2", COV3), ("accel_covariance_m2ps4", COV3)]
 )
 
 TIMEGROUP = pa.schema(
@@ -193,9 +199,7 @@ NAVSATFIX = pa.schema(
         ("latitude_deg", pa.float64()),
         ("longitude_deg", pa.float64()),
         ("altitude_m", pa.float64()),
-        ("position_covariance_xx_m2", pa.float64()),  # diagonal of position_covariance (ENU)
-        ("position_covariance_yy_m2", pa.float64()),
-        ("position_covariance_zz_m2", pa.float64()),
+        ("position_covariance_m2", COV3),  # 3x3 row-major, ENU, as sent
         ("position_covariance_type", pa.uint8()),
         ("status", pa.int8()),
         ("service", pa.uint16()),
@@ -209,8 +213,7 @@ ODOMETRY = pa.schema(
     + [(f"orientation_{a}", pa.float64()) for a in "xyzw"]
     + [(f"linear_velocity_{a}_mps", pa.float64()) for a in "xyz"]
     + [(f"angular_velocity_{a}_radps", pa.float64()) for a in "xyz"]
-    + [(f"pose_covariance_{i}{i}", pa.float64()) for i in range(6)]  # diagonal (x y z roll pitch yaw)
-    + [(f"twist_covariance_{i}{i}", pa.float64()) for i in range(6)]
+    + [("pose_covariance", COV6), ("twist_covariance", COV6)]  # 6x6 row-major (x y z roll pitch yaw), as sent
 )
 
 CAN_FRAMES = pa.schema(

@@ -34,7 +34,8 @@ Row = tuple[Any, ...]
 def _imu(msg: Any, log_ns: int) -> Row:
     w, a, q = msg.angular_velocity, msg.linear_acceleration, msg.orientation
     return (stamp_ns(msg.header.stamp), log_ns, w.x, w.y, w.z, a.x, a.y, a.z, q.x, q.y, q.z, q.w,
-            bool(msg.orientation_covariance[0] != -1.0))
+            bool(msg.orientation_covariance[0] != -1.0), msg.orientation_covariance, msg.angular_velocity_covariance,
+            msg.linear_acceleration_covariance)
 
 
 def _timegroup(msg: Any, log_ns: int) -> Row:
@@ -43,18 +44,15 @@ def _timegroup(msg: Any, log_ns: int) -> Row:
 
 
 def _navsatfix(msg: Any, log_ns: int) -> Row:
-    cov = msg.position_covariance
-    return (stamp_ns(msg.header.stamp), log_ns, msg.latitude, msg.longitude, msg.altitude, cov[0], cov[4], cov[8],
+    return (stamp_ns(msg.header.stamp), log_ns, msg.latitude, msg.longitude, msg.altitude, msg.position_covariance,
             msg.position_covariance_type, msg.status.status, msg.status.service)
 
 
 def _odometry(msg: Any, log_ns: int) -> Row:
     pose, twist = msg.pose.pose, msg.twist.twist
     p, q, v, w = pose.position, pose.orientation, twist.linear, twist.angular
-    pc, tc = msg.pose.covariance, msg.twist.covariance
-    return ((stamp_ns(msg.header.stamp), log_ns, msg.header.frame_id, msg.child_frame_id, p.x, p.y, p.z,
-             q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z)
-            + tuple(float(pc[7 * i]) for i in range(6)) + tuple(float(tc[7 * i]) for i in range(6)))
+    return (stamp_ns(msg.header.stamp), log_ns, msg.header.frame_id, msg.child_frame_id, p.x, p.y, p.z,
+            q.x, q.y, q.z, q.w, v.x, v.y, v.z, w.x, w.y, w.z, msg.pose.covariance, msg.twist.covariance)
 
 
 def _time_status(msg: Any, log_ns: int) -> Row:

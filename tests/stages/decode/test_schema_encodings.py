@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.compute as pc
 from mcap.writer import Writer
 
 from pipeline.bags import BagReader
@@ -47,7 +48,7 @@ def test_ros2idl_mcap_decodes_like_the_original_and_names_an_unparseable_topic(f
     assert manifest["qa"]["input"]["read"] == "indexed"
     cd = pa.Table.from_batches(list(iter_cd_events(out, "event_camera.events")))
     assert cd.num_rows == 82_469
-    sums = {k: int(pa.compute.sum(cd[c].cast(pa.int64())).as_py()) for k, c in
+    sums = {k: int(pc.sum(cd[c].cast(pa.int64())).as_py()) for k, c in
             (("t", "t_us"), ("x", "x"), ("y", "y"), ("p", "p"))}
     assert sums == CD_SUMS
     assert read_triggers(out, "event_camera.events").num_rows == 2

@@ -120,7 +120,23 @@ def test_ros1_bag_imu_fix_odometry(fixtures_dir: Path, tmp_path: Path) -> None:
     assert shards.streams["fix"]["info"]["rate_hz"] == pytest.approx(2.5, rel=0.05)
     with BagReader(fixtures_dir / "ros1_bag_husky_imu_navsat_odom" / "test1.bag") as bag:
         first = next(bag.messages(["/imu/data"], raw=False))
-    assert imu["log_time_ns"][0] == first.log_time_ns
+        assert imu["log_time_ns"][0] == first.log_time_ns
+        # covariances kept whole, message by message (the bag's definitions, deserialised by rosbags)
+        sent = {t: [m.data for m in bag.messages([t], raw=False)]
+                for t in ("/imu/data", "/fix", "/husky_velocity_controller/odom")}
+    expect = {
+        ("imu", "orientation_covariance_rad2"): [m.orientation_covariance for m in sent["/imu/data"]],
+        ("imu", "gyro_covariance_rad2ps2"): [m.angular_velocity_covariance for m in sent["/imu/data"]],
+        ("imu", "accel_covariance_m2ps4"): [m.linear_acceleration_covariance for m in sent["/imu/data"]],
+        ("fix", "position_covariance_m2"): [m.position_covariance for m in sent["/fix"]],
+        ("odom", "pose_covariance"): [m.pose.covariance for m in sent["/husky_velocity_controller/odom"]],
+        ("odom", "twist_covariance"): [m.twist.covariance for m in sent["/husky_velocity_controller/odom"]],
+    }
+    tables = {"imu": imu, "fix": fix, "odom": odom}
+    for (table, column), matrices in expect.items():
+        assert np.array_equal(np.asarray(tables[table][column]), np.asarray(matrices)), column
+    assert np.asarray(expect["fix", "position_covariance_m2"]).any()  # the fixture's are not all zero
+    assert np.asarray(expect["imu", "gyro_covariance_rad2ps2"]).any()
 
 
 def test_mazda_dbc_decodes_with_warnings(fixtures_dir: Path, tmp_path: Path, sync_dropped_run: Path) -> None:
