@@ -218,3 +218,17 @@ def test_writing_tables_does_not_import_pandas(tmp_path: Path) -> None:
         assert "pandas" not in sys.modules, "pandas imported"
     """)
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO_ROOT)
+
+
+def test_cd_parts_use_the_encodings_their_schema_names(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    _write(tmp_path / "out")
+    part = pq.ParquetFile(tmp_path / "out" / "cam" / "cd" / "part-00000.parquet")
+    encodings = {part.metadata.row_group(0).column(i).path_in_schema: part.metadata.row_group(0).column(i).encodings
+                 for i in range(part.metadata.num_columns)}
+    expected = {"t_us": "DELTA_BINARY_PACKED", "x": "BYTE_STREAM_SPLIT", "y": "BYTE_STREAM_SPLIT",
+                "p": "DELTA_BINARY_PACKED"}
+    for column, encoding in expected.items():
+        assert encoding in encodings[column] and "RLE_DICTIONARY" not in encodings[column], (column, encodings)
+    assert part.read().equals(pa.Table.from_pydict(_events(1_000), schema=EVENTS_CD))
