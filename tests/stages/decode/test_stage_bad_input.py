@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -45,6 +46,11 @@ def _decode(sim: Path, out: Path, strict: bool = False) -> tuple[int, ShardSet]:
     return rc, open_shards(out, stage="decode")
 
 
+def _row_key(row: dict[str, Any]) -> tuple[Any, ...]:
+    """A table row as a hashable tuple (list columns, such as covariances, as tuples)."""
+    return tuple(tuple(v) if isinstance(v, list) else v for v in row.values())
+
+
 def test_truncated_bag_decodes_everything_readable(sync_pair: tuple[Path, Path], tmp_path: Path) -> None:
     whole, cut = sync_pair
     rc_whole, full = _decode(whole, tmp_path / "whole")
@@ -62,8 +68,8 @@ def test_truncated_bag_decodes_everything_readable(sync_pair: tuple[Path, Path],
     for table, topic in (("imu/imu", "/vectornav/imu"), ("imu/time", "/vectornav/raw/time"),
                          ("gps/fix", "/ublox_gps_node/fix"), ("can/frames", "/from_can_bus"),
                          ("cam0/meta", "/cam_sync/cam0/meta"), ("lidar/time_status", "/ouster_time_status")):
-        every = Counter(tuple(r.values()) for r in full.read_table(table).to_pylist())
-        got = Counter(tuple(r.values()) for r in part.read_table(table).to_pylist())
+        every = Counter(_row_key(r) for r in full.read_table(table).to_pylist())
+        got = Counter(_row_key(r) for r in part.read_table(table).to_pylist())
         assert got.total() == len(readable[topic]) < every.total(), table
         assert not got - every, table  # each readable message decoded exactly as from the whole bag
     for cam in ("event_camera_0", "event_camera_1"):
