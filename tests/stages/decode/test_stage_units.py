@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import heapq
 from pathlib import Path
 
 import numpy as np
@@ -130,3 +131,36 @@ def test_reorder_buffer_keeps_keyless_items_in_place() -> None:
     for key, t, item in [(5, 0, "a"), (None, 1, "b"), (6, 2, "c")]:
         out += buf.push(key, t, item)
     assert out + buf.drain() == ["a", "b", "c"]
+
+
+def _reference_release(pushes: list[tuple[int | None, int]], window_ns: int, max_items: int) -> list[int]:
+    """The release order by definition: one heap of (key, arrival); late items out at once."""
+    heap: list[tuple[int, int, int]] = []
+    out: list[int] = []
+    max_key = released = newest = None
+    for n, (key, t) in enumerate(pushes):
+        key = (max_key if max_key is not None else 0) if key is None else key
+        newest = t if newest is None else max(newest, t)
+        if released is not None and key < released:
+            out.append(n)
+        else:
+            max_key = key if max_key is None else max(max_key, key)
+            heapq.heappush(heap, (key, n, t))
+        while heap and (len(heap) > max_items or heap[0][2] < newest - window_ns):
+            released, item, _ = heapq.heappop(heap)
+            out.append(item)
+    return out + [heapq.heappop(heap)[1] for _ in range(len(heap))]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_reorder_buffer_releases_in_the_defined_order(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 400
+    keys = np.arange(n) + rng.integers(-6, 7, n) * (rng.random(n) < 0.2)  # runs in order, some out of it
+    times = np.cumsum(rng.integers(0, 3, n))
+    pushes = [(None if rng.random() < 0.05 else int(k), int(t)) for k, t in zip(keys, times, strict=True)]
+    window_ns, max_items = int(rng.integers(1, 12)), int(rng.integers(2, 30))
+    buf = ReorderBuffer(window_ns=window_ns, max_items=max_items)
+    out = [item for n_, (key, t) in enumerate(pushes) for item in buf.push(key, t, n_)] + buf.drain()
+    assert out == _reference_release(pushes, window_ns, max_items)
+    assert buf.reordered > 0 and sorted(out) == list(range(n))
