@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = 1
-KNOWN_SCHEMA_VERSIONS = frozenset({1})
+SCHEMA_VERSION = 2  # 2: standard-message covariances as whole matrices (1 held NavSatFix/Odometry diagonals only)
+KNOWN_SCHEMA_VERSIONS = frozenset({2})
 PARQUET_ENCODING = b"parquet_encoding"  # field metadata key: the column's Parquet encoding
 _DELTA = {PARQUET_ENCODING: b"DELTA_BINARY_PACKED"}
 _BYTE_SPLIT = {PARQUET_ENCODING: b"BYTE_STREAM_SPLIT"}
