@@ -142,10 +142,14 @@ def _decode_subprocess(sim_dir: Path, out: Path, processes: int | None = None, s
     return _subprocess("--worker", str(sim_dir / "bag"), str(sim_dir / "rig"), str(out), *flag, env=env)
 
 
+def _peak_pss_mb(sim_dir: Path, out: Path, processes: int | None = None) -> float:
+    """Peak PSS of one more decode, with the sampler on (timed decodes run without it)."""
+    return _decode_subprocess(sim_dir, out, processes, sample_pss=True)["pss_mb"]
+
+
 def _timed_and_peak(sim_dir: Path, out: Path, processes: int | None = None) -> dict:
     """A timed decode (no PSS sampler) with the peak PSS of a second, sampled, decode."""
-    timed = _decode_subprocess(sim_dir, out, processes)
-    return timed | {"pss_mb": _decode_subprocess(sim_dir, out, processes, sample_pss=True)["pss_mb"]}
+    return _decode_subprocess(sim_dir, out, processes) | {"pss_mb": _peak_pss_mb(sim_dir, out, processes)}
 
 
 def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | None = None,
@@ -162,8 +166,7 @@ def _decode_beside_raw(name: str, sim_dir: Path, out: Path, duration_s: float | 
     for k in range(pairs):
         order = list(kinds) if k % 2 == 0 else list(reversed(kinds))
         runs.append({kind: kinds[kind]() for kind in order})
-    peak_pss = {kind: _decode_subprocess(sim_dir, out, int(kind.split()[1]), sample_pss=True)["pss_mb"]
-                for kind in kinds if kind.startswith("decode")}
+    peak_pss = {kind: _peak_pss_mb(sim_dir, out, int(kind.split()[1])) for kind in kinds if kind.startswith("decode")}
     mb = _bag_bytes(sim_dir / "bag") / 1e6
     manifest = json.loads((out / "_manifest.json").read_text())
     streams = manifest["streams"]
