@@ -48,6 +48,7 @@ from pipeline.cdr_views import CDR_LE, VIEWS
 from pipeline.config import SAFE_LOADER
 from pipeline.errors import BagError, BagTruncatedError
 from pipeline.mcap_chunks import McapChunks
+from pipeline.shared_chunks import ChunkReader, SharedChunks
 from schemas.messages import compare_definitions, rig_typestore
 
 log = logging.getLogger(__name__)
@@ -668,14 +669,33 @@ class BagReader:
             return int(self._indexed.statistics.message_end_time) + 1
         return self._require().end_time
 
-    def messages(self, topics: Iterable[str] | None = None, raw: bool = True) -> Iterator[BagMessage]:
+    @property
+    def fork_safe(self) -> bool:
+        """Whether a child forked from this process may read this open bag: our chunk reader reads with a
+        descriptor of its own; rosbags' readers share their file positions with the parent."""
+        return self._chunks is not None
+
+    def share_chunks(self, topic_groups: list[list[str]]) -> SharedChunks | None:
+        """Decompressed chunks shared by processes about to be forked from this one, one topic group each (the
+        first is this process's), so that each chunk is decompressed once (`pipeline.shared_chunks`); each
+        process then reads its group with `shared=share.reader(its number)`. None when the bag is not read by
+        our chunk reader or sharing would not fit."""
+        if self._chunks is None:
+            return None
+        return self._chunks.share([self._chunks.channel_ids(set(group)) for group in topic_groups])
+
+    def messages(self, topics: Iterable[str] | None = None, raw: bool = True,
+                 shared: ChunkReader | None = None) -> Iterator[BagMessage]:
         """Iterate messages of `topics` (all when None) in record-time order.
 
         Other topics are never deserialised. With `raw=False` each message is deserialised with the bag's own
         definitions (ours where the bag carries none). A damaged MCAP yields its readable messages in file order,
-        then raises `BagTruncatedError`.
+        then raises `BagTruncatedError`. `shared`: this process's reader of chunks shared with other processes
+        (`share_chunks`, planned with these topics).
         """
         wanted = None if topics is None else set(topics)
+        if shared is not None and self._chunks is None:
+            raise ValueError(f"{self.path}: shared chunks given for a bag our chunk reader does not read")
         if self._salvage is not None:
             yield from self._salvage_messages(wanted, raw)
             return
@@ -687,8 +707,7 @@ class BagReader:
         reader = self._require()
         if self._chunks is not None:
             channels = self._chunks.channels
-            ids = {cid for cid, c in channels.items() if wanted is None or c.topic in wanted}
-            for cid, t_ns, data in self._chunks.messages(ids):
+            for cid, t_ns, data in self._chunks.messages(self._chunks.channel_ids(wanted), shared):
                 channel = channels[cid]
                 payload = data if raw else reader.deserialize(data, channel.msgtype)
                 yield BagMessage(channel.topic, channel.msgtype, t_ns, payload)

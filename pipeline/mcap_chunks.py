@@ -9,7 +9,8 @@ Order (the same sequence rosbags' `AnyReader.messages` gives for one MCAP file):
 in different chunks by chunk offset; equal log times in one chunk in file order. Chunks are taken in groups
 whose log-time ranges (from the chunk index) overlap; a group is read, decompressed and sorted as one, and the
 next group is decompressed on one background thread while this one is delivered (zstd and lz4 release the
-GIL). Memory: two groups' uncompressed bytes (a group is one chunk in a recorder's file).
+GIL). Memory: two groups' uncompressed bytes (a group is one chunk in a recorder's file). Processes that decode
+one bag together can share the decompressed chunks instead (`share`, `pipeline.shared_chunks`).
 
 A chunk whose record, size or CRC does not check out raises `BagError` naming the file and the chunk's offset.
 Files this reader does not take (no chunk index, a compression other than none/zstd/lz4, several storage files)
@@ -33,6 +34,7 @@ from mcap.reader import make_reader
 from mcap.records import ChunkIndex
 
 from pipeline.errors import BagError
+from pipeline.shared_chunks import ChunkReader, SharedChunks
 
 _DECOMPRESS: dict[str, Callable[[bytes], bytes]] = {
     "": bytes,
@@ -82,43 +84,74 @@ class McapChunks:
                     for cid, ch in summary.channels.items() if ch.schema_id in summary.schemas}
         return cls(path, list(summary.chunk_indexes), channels)
 
-    def messages(self, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
-        """(channel id, log time ns, message bytes) of the chosen channels, in rosbags' order."""
-        groups = self._groups(channel_ids)
+    def channel_ids(self, topics: set[str] | None) -> set[int]:
+        """The ids of the channels of `topics` (all when None)."""
+        return {cid for cid, c in self.channels.items() if topics is None or c.topic in topics}
+
+    def messages(self, channel_ids: set[int], shared: ChunkReader | None = None) -> Iterator[tuple[int, int, bytes]]:
+        """(channel id, log time ns, message bytes) of the chosen channels, in rosbags' order.
+
+        `shared`: this process's reader of the chunks shared with other decode processes (`share`), planned for
+        these very channels; None decompresses every chunk here.
+        """
+        groups = self.groups(channel_ids)
+        if shared is not None and shared.share.groups[shared.number] != groups:
+            raise ValueError(f"{self.path}: the shared chunks were planned for other channels of process "
+                             f"{shared.number}")
         if not groups:
             return
+        load = self._load if shared is None else self._shared_loader(shared)
         fd = os.open(self.path, os.O_RDONLY)
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mcap-chunks")
         try:
-            ahead: Future[list[tuple[int, bytes]]] = pool.submit(self._load, fd, groups[0])
+            ahead: Future[list[tuple[int, bytes | memoryview]]] = pool.submit(load, fd, groups[0])
             for k in range(len(groups)):
                 loaded = ahead.result()
                 if k + 1 < len(groups):
-                    ahead = pool.submit(self._load, fd, groups[k + 1])
+                    ahead = pool.submit(load, fd, groups[k + 1])
                 yield from _sorted_messages(self.path, loaded, channel_ids)
+                del loaded  # views of shared slots end here
+                if shared is not None:
+                    shared.release(groups[k])
         finally:
+            if shared is not None:
+                shared.leave()  # first: a loading thread waiting in the share gives up
             pool.shutdown(wait=True, cancel_futures=True)
             os.close(fd)
 
-    def _groups(self, channel_ids: set[int]) -> list[list[ChunkIndex]]:
-        """Chunks holding a chosen channel, in groups of overlapping log-time ranges, in time order."""
-        groups: list[list[ChunkIndex]] = []
+    def groups(self, channel_ids: set[int]) -> list[list[int]]:
+        """Numbers (into `chunks`) of the chunks holding a chosen channel, in groups of overlapping log-time
+        ranges, in time order."""
+        groups: list[list[int]] = []
         group_end = -1
-        for chunk in self.chunks:
+        for number, chunk in enumerate(self.chunks):
             listed = chunk.message_index_offsets
             if listed and not channel_ids.intersection(listed):
                 continue  # its message index lists no chosen channel
             if groups and chunk.message_start_time <= group_end:
-                groups[-1].append(chunk)
+                groups[-1].append(number)
                 group_end = max(group_end, chunk.message_end_time)
             else:
-                groups.append([chunk])
+                groups.append([number])
                 group_end = chunk.message_end_time
         return groups
 
-    def _load(self, fd: int, group: list[ChunkIndex]) -> list[tuple[int, bytes]]:
+    def share(self, channel_sets: list[set[int]]) -> SharedChunks | None:
+        """The decompressed chunks shared by processes about to be forked, one channel set each (the first is
+        this process's), or None when sharing would not pay or not fit (`pipeline.shared_chunks`)."""
+        return SharedChunks.plan(self.path, [self.groups(ids) for ids in channel_sets],
+                                 [c.uncompressed_size for c in self.chunks])
+
+    def _load(self, fd: int, group: list[int]) -> list[tuple[int, bytes | memoryview]]:
         """(chunk offset, decompressed records) of each chunk of a group."""
-        return [(c.chunk_start_offset, _chunk_records(self.path, fd, c)) for c in group]
+        return [(self.chunks[p].chunk_start_offset, _chunk_records(self.path, fd, self.chunks[p])) for p in group]
+
+    def _shared_loader(self, shared: ChunkReader) -> Callable[[int, list[int]], list[tuple[int, bytes | memoryview]]]:
+        def load(fd: int, group: list[int]) -> list[tuple[int, bytes | memoryview]]:
+            chunks = self.chunks
+            return [(chunks[p].chunk_start_offset,
+                     shared.acquire(p, lambda c=chunks[p]: _chunk_records(self.path, fd, c))) for p in group]
+        return load
 
 
 def _chunk_records(path: Path, fd: int, chunk: ChunkIndex) -> bytes:
@@ -150,7 +183,7 @@ def _chunk_records(path: Path, fd: int, chunk: ChunkIndex) -> bytes:
     return data
 
 
-def _sorted_messages(path: Path, loaded: list[tuple[int, bytes]],
+def _sorted_messages(path: Path, loaded: list[tuple[int, bytes | memoryview]],
                      channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
     """The chosen messages of a group's chunks, sorted by (log time, chunk offset, file order)."""
     times: list[int] = []
@@ -189,4 +222,4 @@ def _sorted_messages(path: Path, loaded: list[tuple[int, bytes]],
         order = np.lexsort((np.arange(len(times)), chunk_offsets, t)).tolist()
     for i in order:
         channel, start, stop = spans[i]
-        yield channel, times[i], loaded[owners[i]][1][start:stop]
+        yield channel, times[i], bytes(loaded[owners[i]][1][start:stop])  # a copy: a shared slot is reused

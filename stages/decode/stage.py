@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from contextlib import closing
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,7 @@ from pipeline.errors import BagTruncatedError, ConfigError
 from pipeline.progress import progress
 from pipeline.rig_bundle import RigBundle, load_rig
 from pipeline.shards import ShardWriter
+from pipeline.shared_chunks import SharedChunks
 from pipeline.stage_contract import StageInputs
 from stages.decode import STAGE
 from stages.decode.codecs.ouster_pcap import PcapReadReport, metadata_beside, read_pcap_packets
@@ -194,9 +196,15 @@ class _Session:
                 groups = partition(loads, decode_processes())
                 warned = len(self.shards.warnings)
                 if len(groups) > 1:
-                    result = run_passes(groups, lambda group, _: self._pass(bag, group, topics),
-                                        lambda group, number: self._pass_in_child(path, group, topics, number),
-                                        self.shards)
+                    share = bag.share_chunks(groups)
+                    try:
+                        result = run_passes(
+                            groups, lambda group, _: self._pass(bag, group, topics, share=share),
+                            lambda group, number: self._pass_in_child(path, bag, group, topics, number, share),
+                            self.shards)
+                    finally:
+                        if share is not None:
+                            share.close()
                 else:
                     result = self._pass(bag, wanted, topics)
                 self.shards.warnings[warned:] = sorted(self.shards.warnings[warned:])  # whatever the split
@@ -232,26 +240,34 @@ class _Session:
             seen = ", ".join(f"{t} ({m})" for t, m in sorted(result.topics.items())) or "none"
             self._damage(f"{path}: no decodable stream in the bag (topics: {seen})")
 
-    def _pass(self, bag: BagReader, wanted: list[str] | None, topics: dict[str, str], bar_line: int = 0) -> PassResult:
+    def _pass(self, bag: BagReader, wanted: list[str] | None, topics: dict[str, str], bar_line: int = 0,
+              share: SharedChunks | None = None) -> PassResult:
         """One pass over the `wanted` topics of an open bag (all when None: a damaged bag read sequentially); its
-        progress bar (on a terminal) on line `bar_line`, one per process."""
+        progress bar (on a terminal) on line `bar_line`, one per process; `share`: the decompressed chunks shared
+        by the decode processes, this one being number `bar_line`."""
         dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
                                 self._video_time_base())
         total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
         try:
-            for msg in progress(bag.messages(wanted, raw=True), total=total, desc=f"decode {bag.path.name}",
-                                unit="msg", position=bar_line):
-                dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
+            shared = None if share is None else share.reader(bar_line)
+            with closing(bag.messages(wanted, raw=True, shared=shared)) as messages:  # closed: the share is left
+                for msg in progress(messages, total=total, desc=f"decode {bag.path.name}", unit="msg",
+                                    position=bar_line):
+                    dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
         except BagTruncatedError as err:
             self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
                                      "lost": err.lost}
             self._damage(f"bag truncated: {err}")
         return dispatcher.finish()
 
-    def _pass_in_child(self, path: Path, wanted: list[str], topics: dict[str, str], number: int) -> PassResult:
-        """`_pass` over `wanted` with the bag opened anew (a forked child must not share the parent's reader)."""
-        with BagReader(path) as bag:
-            return self._pass(bag, wanted, topics, bar_line=number)
+    def _pass_in_child(self, path: Path, bag: BagReader, wanted: list[str], topics: dict[str, str], number: int,
+                       share: SharedChunks | None) -> PassResult:
+        """`_pass` over `wanted` in forked child `number`: with the parent's open bag when a child may read it
+        (`BagReader.fork_safe`), else with the bag opened anew."""
+        if bag.fork_safe:
+            return self._pass(bag, wanted, topics, bar_line=number, share=share)
+        with BagReader(path) as own:
+            return self._pass(own, wanted, topics, bar_line=number)
 
     def decode_pcap(self, path: Path) -> None:
         """LiDAR only: every UDP datagram of an Ouster pcap, in file order, capture time as record time."""
