@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import logging
 import struct
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -685,7 +685,7 @@ class BagReader:
         return self._chunks.share([self._chunks.channel_ids(set(group)) for group in topic_groups])
 
     def messages(self, topics: Iterable[str] | None = None, raw: bool = True,
-                 shared: ChunkReader | None = None) -> Iterator[BagMessage]:
+                 shared: ChunkReader | None = None) -> Generator[BagMessage, None, None]:
         """Iterate messages of `topics` (all when None) in record-time order.
 
         Other topics are never deserialised. With `raw=False` each message is deserialised with the bag's own

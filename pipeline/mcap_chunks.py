@@ -19,10 +19,11 @@ stay with rosbags: see `BagReader.messages`.
 
 from __future__ import annotations
 
+import functools
 import os
 import struct
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +89,8 @@ class McapChunks:
         """The ids of the channels of `topics` (all when None)."""
         return {cid for cid, c in self.channels.items() if topics is None or c.topic in topics}
 
-    def messages(self, channel_ids: set[int], shared: ChunkReader | None = None) -> Iterator[tuple[int, int, bytes]]:
+    def messages(self, channel_ids: set[int],
+                 shared: ChunkReader | None = None) -> Generator[tuple[int, int, bytes], None, None]:
         """(channel id, log time ns, message bytes) of the chosen channels, in rosbags' order.
 
         `shared`: this process's reader of the chunks shared with other decode processes (`share`), planned for
@@ -148,9 +150,9 @@ class McapChunks:
 
     def _shared_loader(self, shared: ChunkReader) -> Callable[[int, list[int]], list[tuple[int, bytes | memoryview]]]:
         def load(fd: int, group: list[int]) -> list[tuple[int, bytes | memoryview]]:
-            chunks = self.chunks
-            return [(chunks[p].chunk_start_offset,
-                     shared.acquire(p, lambda c=chunks[p]: _chunk_records(self.path, fd, c))) for p in group]
+            return [(self.chunks[p].chunk_start_offset,
+                     shared.acquire(p, functools.partial(_chunk_records, self.path, fd, self.chunks[p])))
+                    for p in group]
         return load
 
 
