@@ -44,12 +44,12 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from pipeline.cdr_views import CDR_LE, VIEWS
+from pipeline.cdr_views import CDR_LE, COMPILED_TYPES, VIEWS, compiled_view
 from pipeline.config import SAFE_LOADER
 from pipeline.errors import BagError, BagTruncatedError
 from pipeline.mcap_chunks import McapChunks
 from pipeline.shared_chunks import ChunkReader, SharedChunks
-from schemas.messages import compare_definitions, rig_typestore
+from schemas.messages import compare_definitions, rig_typestore, same_definitions
 
 log = logging.getLogger(__name__)
 
@@ -572,7 +572,7 @@ class BagReader:
                         self.path, str(err).splitlines()[0] if str(err) else err)
             return
         self._reader = reader
-        self._check_definitions(reader.connections, cdr=reader.is2)
+        self._check_definitions(reader.connections, reader.typestore.fielddefs, cdr=reader.is2)
         self._chunks = self._chunk_reader(reader)
 
     def _chunk_reader(self, reader: AnyReader) -> McapChunks | None:
@@ -597,8 +597,9 @@ class BagReader:
         self._indexed = None
         self._chunks = None
 
-    def _check_definitions(self, connections: Iterable[Connection], cdr: bool) -> None:
-        """Record (and log) definitions that differ from ours; enable a view for a CDR type that is ours."""
+    def _check_definitions(self, connections: Iterable[Connection], theirs: dict, cdr: bool) -> None:
+        """Record (and log) definitions that differ from ours; enable a view for a CDR type that is ours.
+        `theirs`: the bag's definitions as rosbags parsed them (fielddefs)."""
         differs: set[str] = set()
         for conn in connections:
             if conn.msgdef.data and conn.msgdef.format.name != "MSG":
@@ -607,7 +608,7 @@ class BagReader:
                 continue
             if conn.msgdef.format.name != "MSG":
                 continue
-            diffs = compare_definitions(conn.msgtype, conn.msgdef.data)
+            diffs = compare_definitions(conn.msgtype, theirs)
             if diffs:
                 self.schema_conflicts[conn.msgtype] = diffs
                 log.warning(
@@ -620,6 +621,16 @@ class BagReader:
             types = {c.msgtype for c in connections}
             self._views = {t: VIEWS[t] for t in types & VIEWS.keys()
                            if t not in differs and t not in self.schema_conflicts}
+            fielddefs = self.default_typestore.fielddefs
+            for conn in connections:  # compiled views only where every nested definition the bag gives is ours
+                t = conn.msgtype
+                if t not in COMPILED_TYPES or t in differs or t in self.schema_conflicts:
+                    continue
+                if conn.msgdef.data and not same_definitions(t, theirs, fielddefs):
+                    continue
+                view = compiled_view(t, fielddefs)
+                if view is not None:
+                    self._views[t] = view
 
     @property
     def is_salvage(self) -> bool:
@@ -731,8 +742,8 @@ class BagReader:
             yield BagMessage(topic, msgtype, t_ns, data if raw else salvage.deserialize(data, msgtype))
 
     def deserialize(self, data: bytes, msgtype: str) -> Any:
-        """Deserialise one raw message of `msgtype` with the bag's definitions (a zero-copy view for the
-        high-rate byte-blob types when the bag's definition is ours: `pipeline.cdr_views`)."""
+        """Deserialise one raw message of `msgtype` with the bag's definitions (a zero-copy or compiled view for
+        the decode's message types when the bag's definition is ours: `pipeline.cdr_views`)."""
         view = self._views.get(msgtype)
         if view is not None and data[:2] == CDR_LE:
             return view(data)

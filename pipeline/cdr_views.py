@@ -1,4 +1,5 @@
-"""Zero-copy views of the two high-rate byte-blob messages in ROS 2 CDR: EventPacket and Ouster PacketMsg.
+"""Zero-copy views of the two high-rate byte-blob messages in ROS 2 CDR (EventPacket, Ouster PacketMsg), and
+compiled views of the decode's other message types (`COMPILED_TYPES`, `pipeline.cdr_compiled`).
 
 Why our own: rosbags deserialises every message into its generated dataclasses, ~25 us for these two types,
 which was a fifth of a whole decode (15,000 EventPackets and 9,600 PacketMsgs in the 15 s mini bag). Both are a
@@ -20,6 +21,8 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
+
+from pipeline.cdr_compiled import FieldDefs, compile_view
 
 CDR_LE = b"\x00\x01"
 _BASE = 4  # alignment origin: the byte after the encapsulation header
@@ -124,3 +127,21 @@ VIEWS: dict[str, Callable[[bytes], Any]] = {
     "ouster_sensor_msgs/msg/PacketMsg": packet_msg,
 }
 """Message type -> its view, for CDR little-endian data (check `data[:2] == CDR_LE` first)."""
+
+COMPILED_TYPES = (
+    "sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix", "nav_msgs/msg/Odometry", "vectornav_msgs/msg/TimeGroup",
+    "ouster_http_node/msg/TimeStatus", "can_msgs/msg/Frame", "flir_camera_msgs/msg/ImageMetaData",
+    "ffmpeg_image_transport_msgs/msg/FFMPEGPacket",
+)
+"""The decode's table, CAN and video message types, read with a compiled view where the bag's definition is ours
+(rosbags takes 6-15 us a message for these, the view 1-3 us)."""
+
+_COMPILED: dict[str, Callable[[bytes], Any] | None] = {}
+
+
+def compiled_view(msgtype: str, fielddefs: FieldDefs) -> Callable[[bytes], Any] | None:
+    """The compiled view of `msgtype` (one of `COMPILED_TYPES`) as our typestore's `fielddefs` define it, built
+    once per process; None when a field is one `pipeline.cdr_compiled` does not read."""
+    if msgtype not in _COMPILED:
+        _COMPILED[msgtype] = compile_view(msgtype, fielddefs)
+    return _COMPILED[msgtype]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from typing import TypeVar
 
 from tqdm import tqdm
@@ -22,10 +22,9 @@ def bars_enabled() -> bool:
 
 
 def progress(iterable: Iterable[T], total: float | None = None, desc: str = "", unit: str = "it",
-             position: int = 0) -> Iterator[T]:
+             position: int = 0) -> Iterable[T]:
     """`iterable`, with a progress bar on a terminal (see the module docstring); `position`: its line, when
-    several processes show bars at once."""
+    several processes show bars at once. Without a bar it is `iterable` itself (no wrapper per item)."""
     if not bars_enabled():
-        yield from iterable
-        return
-    yield from tqdm(iterable, total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True, position=position)
+        return iterable
+    return tqdm(iterable, total=total, desc=desc, unit=unit, leave=False, dynamic_ncols=True, position=position)

@@ -2,7 +2,8 @@
 
 The `.msg` texts live in `schemas/msg/<package>/msg/<Type>.msg`. `rig_typestore()` returns the ROS 2 Jazzy
 standard types plus these. Definitions embedded in a bag take precedence over ours: `compare_definitions`
-reports every field that differs so that a reader can say so (see `pipeline.bags`).
+reports every field that differs so that a reader can say so (see `pipeline.bags`); `same_definitions` tells
+whether a type and everything nested in it is defined as ours.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from functools import cache
 from pathlib import Path
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
 MSG_DIR = Path(__file__).resolve().parent / "msg"
@@ -50,20 +52,20 @@ def _fields(fielddefs: dict, msgtype: str) -> list[tuple[str, str]]:
     return [(fname, repr(fdesc)) for fname, fdesc in fields]
 
 
-def compare_definitions(msgtype: str, embedded_msgdef: str) -> list[str]:
-    """Differences between the definition of `msgtype` embedded in a bag and ours.
+def compare_definitions(msgtype: str, theirs: dict) -> list[str]:
+    """Differences between a bag's definition of `msgtype` and ours.
 
     Args:
         msgtype: ROS type name, e.g. ``event_camera_msgs/msg/EventPacket``.
-        embedded_msgdef: the concatenated msg definition text stored in the bag.
+        theirs: the bag's definitions as a typestore's fielddefs (rosbags' `AnyReader.typestore.fielddefs`, or
+            `get_types_from_msg` of the definition text stored in the bag).
 
     Returns:
         One line per difference (empty when the definitions agree, or when `msgtype` is not one of ours).
     """
     ours = _custom_fielddefs()
-    if msgtype not in ours:
+    if msgtype not in ours or msgtype not in theirs:
         return []
-    theirs = get_types_from_msg(embedded_msgdef, msgtype)
     a, b = _fields(ours, msgtype), _fields(theirs, msgtype)
     if a == b:
         return []
@@ -75,3 +77,22 @@ def compare_definitions(msgtype: str, embedded_msgdef: str) -> list[str]:
     if not diffs:
         diffs.append(f"field order differs: ours {names_a} vs bag {names_b}")
     return diffs
+
+
+def same_definitions(msgtype: str, theirs: dict, ours: dict) -> bool:
+    """Whether `theirs` (a bag's definitions, as fielddefs) gives `msgtype` and every type nested in it the fields
+    `ours` (a typestore's fielddefs) gives them."""
+    todo, seen = [msgtype], set()
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        if name not in theirs or name not in ours or _fields(theirs, name) != _fields(ours, name):
+            return False
+        for _field, (node, detail) in ours[name][1]:
+            while node in (Nodetype.ARRAY, Nodetype.SEQUENCE):  # an array of messages: its element type
+                node, detail = detail[0]
+            if node == Nodetype.NAME:
+                todo.append(detail)
+    return True

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from pipeline.bags import BagReader
-from pipeline.cdr_views import VIEWS, event_packet, packet_msg
-from schemas.messages import rig_typestore
+from pipeline.cdr_compiled import compile_view
+from pipeline.cdr_views import COMPILED_TYPES, VIEWS, compiled_view, event_packet, packet_msg
+from schemas.messages import custom_msg_texts, rig_typestore
 
 EVENT_PACKET = "event_camera_msgs/msg/EventPacket"
 PACKET_MSG = "ouster_sensor_msgs/msg/PacketMsg"
@@ -94,6 +95,126 @@ def test_views_on_a_real_driver_bag_equal_rosbags(fixtures_dir: Path) -> None:
 
 def test_views_are_only_for_our_types() -> None:
     assert set(VIEWS) == {EVENT_PACKET, PACKET_MSG}
+    assert all(compiled_view(t, STORE.fielddefs) is not None for t in COMPILED_TYPES)
+
+
+_DTYPES = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
+           "int16": np.int16, "uint16": np.uint16, "int32": np.int32, "uint32": np.uint32, "int64": np.int64,
+           "uint64": np.uint64, "float32": np.float32, "float64": np.float64}
+
+
+def _random_value(desc: tuple[int, Any], rng: np.random.Generator) -> Any:
+    node, detail = desc
+    if node == 2:  # a nested message
+        return _random_message(detail, rng)
+    if node == 1 and detail[0] == "string":
+        return "".join(chr(c) for c in rng.integers(97, 123, int(rng.integers(0, 11))))
+    if node == 1:
+        dtype = np.dtype(_DTYPES[detail[0]])
+        if dtype.kind == "b":
+            return bool(rng.integers(0, 2))
+        if dtype.kind == "f":
+            return float(dtype.type(rng.normal() * 1e3))
+        info = np.iinfo(dtype)
+        return int(rng.integers(info.min, info.max, endpoint=True, dtype=np.int64 if info.min < 0 else np.uint64))
+    sub, count = detail
+    n = count if node == 3 else int(rng.integers(0, 40))
+    values = [_random_value(sub, rng) for _ in range(n)]
+    return np.array(values, dtype=_DTYPES[sub[1][0]])
+
+
+def _random_message(msgtype: str, rng: np.random.Generator) -> Any:
+    _consts, fields = STORE.fielddefs[msgtype][:2]
+    return STORE.types[msgtype](**{name: _random_value(desc, rng) for name, desc in fields})
+
+
+def _assert_same(view: Any, ref: Any, path: str) -> None:
+    """The view's value equals rosbags' (a fixed array as a tuple, a uint8[] as a read-only array)."""
+    if hasattr(ref, "__msgtype__"):
+        _consts, fields = STORE.fielddefs[ref.__msgtype__][:2]
+        for name, _desc in fields:
+            _assert_same(getattr(view, name), getattr(ref, name), f"{path}.{name}")
+        for name, _type, value in _consts:
+            assert getattr(type(view), name) == value, f"{path}.{name}"
+    elif isinstance(ref, np.ndarray):
+        assert isinstance(view, tuple | np.ndarray), path
+        np.testing.assert_array_equal(np.asarray(view), ref, err_msg=path)
+        if isinstance(view, np.ndarray):
+            assert not view.flags.writeable, path
+    else:
+        assert type(view) is type(ref) and view == ref, (path, view, ref)
+
+
+@pytest.mark.parametrize("msgtype", COMPILED_TYPES)
+def test_compiled_views_equal_rosbags(msgtype: str) -> None:
+    """Random values, strings of every length 0-10 (each moves the alignment of what follows)."""
+    view = compiled_view(msgtype, STORE.fielddefs)
+    assert view is not None
+    rng = np.random.default_rng(len(msgtype))
+    for _ in range(60):
+        data = bytes(STORE.serialize_cdr(_random_message(msgtype, rng), msgtype))
+        _assert_same(view(data), STORE.deserialize_cdr(data, msgtype), msgtype)
+
+
+@pytest.mark.parametrize("msgtype", COMPILED_TYPES)
+def test_every_truncation_of_a_compiled_view_raises_value_error(msgtype: str) -> None:
+    view = compiled_view(msgtype, STORE.fielddefs)
+    assert view is not None
+    data = bytes(STORE.serialize_cdr(_random_message(msgtype, np.random.default_rng(1)), msgtype))
+    last = len(data) - 1  # the last field's last byte; CDR pads nothing after it
+    for cut in range(last + 1):
+        with pytest.raises(ValueError, match=f"CDR message {msgtype}"):
+            view(data[:cut])
+
+
+def test_types_with_fields_the_compiler_does_not_read_get_no_view() -> None:
+    for msgtype in ("sensor_msgs/msg/PointCloud2", "std_msgs/msg/Float64MultiArray", "sensor_msgs/msg/JointState",
+                    "diagnostic_msgs/msg/DiagnosticArray"):
+        assert compile_view(msgtype, STORE.fielddefs) is None, msgtype
+    assert compile_view("pkg/msg/Unknown", STORE.fielddefs) is None
+
+
+def test_the_decode_types_of_the_mini_bag_read_through_views_equal_rosbags(mini_run: Path) -> None:
+    with BagReader(mini_run / "bag") as reader:
+        present = {m for m in reader.topics.values() for m in [m.msgtype]} & set(COMPILED_TYPES)
+        assert len(present) >= 6 and present <= reader._views.keys()
+        for msg in reader.messages(raw=True):
+            if msg.msgtype in present:
+                _assert_same(reader.deserialize(msg.data, msg.msgtype),
+                             STORE.deserialize_cdr(msg.data, msg.msgtype), msg.msgtype)
+
+
+def test_a_nested_definition_that_differs_from_ours_gets_no_compiled_view(tmp_path: Path) -> None:
+    """TimeGroup as ours at the top level, but its nested TimeUTC with another field order: rosbags reads it."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from pipeline.bags import BagWriter
+
+    group = "vectornav_msgs/msg/TimeGroup"
+    store = get_typestore(Stores.ROS2_JAZZY)
+    ours = {name: text for name, text in custom_msg_texts().items() if name.startswith("vectornav_msgs/")}
+    ours["vectornav_msgs/msg/TimeUTC"] = ("uint8 month\nint8 year\nuint8 day\nuint8 hour\nuint8 min\nuint8 sec\n"
+                                          "uint16 ms\n")
+    for name, text in ours.items():
+        store.register(get_types_from_msg(text, name))
+    msg = _random_message_in(store, group)
+    with BagWriter(tmp_path / "bag", store) as bag:
+        bag.add_topic("/t", group)
+        bag.write("/t", 1, msg)
+    with BagReader(tmp_path / "bag") as reader:
+        assert group not in reader._views
+        raw = next(reader.messages(raw=True))
+        decoded = reader.deserialize(raw.data, raw.msgtype)
+        assert (decoded.timeutc.month, decoded.timeutc.year) == (msg.timeutc.month, msg.timeutc.year)
+
+
+def _random_message_in(store: Any, msgtype: str) -> Any:
+    t = store.types
+    utc = t["vectornav_msgs/msg/TimeUTC"](month=7, year=-3, day=2, hour=1, min=5, sec=6, ms=700)
+    header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="vn")
+    return t[msgtype](header=header, group_fields=3, timestartup=10, timegps=11, gpstow=12, gpsweek=13,
+                      timesyncin=14, timegpspps=15, timeutc=utc, syncincnt=16, syncoutcnt=17,
+                      timestatus=t["vectornav_msgs/msg/TimeStatus"](time_ok=1, date_ok=1, utctime_ok=0))
 
 
 def test_a_bag_with_another_definition_is_read_by_rosbags(tmp_path: Path) -> None:

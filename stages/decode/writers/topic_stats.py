@@ -117,9 +117,10 @@ class TopicLog:
         self.messages += 1
         if self.first_log_ns is None or self.last_log_ns is None:
             self.first_log_ns = self.last_log_ns = log_time_ns
-        else:
-            self.first_log_ns = min(self.first_log_ns, log_time_ns)
-            self.last_log_ns = max(self.last_log_ns, log_time_ns)
+        elif log_time_ns > self.last_log_ns:  # (comparisons: min/max calls cost a tenth of a us per message)
+            self.last_log_ns = log_time_ns
+        elif log_time_ns < self.first_log_ns:
+            self.first_log_ns = log_time_ns
         if self.gaps is not None and gap_value is not None:
             self.gaps.add(gap_value)
 
