@@ -42,6 +42,7 @@ import numpy as np
 from pipeline.bags import BagEmptyError, BagReader
 from pipeline.config import to_jsonable
 from pipeline.errors import BagTruncatedError, ConfigError
+from pipeline.gc_freeze import existing_objects_frozen
 from pipeline.progress import progress
 from pipeline.rig_bundle import RigBundle, load_rig
 from pipeline.shards import ShardWriter
@@ -248,17 +249,18 @@ class _Session:
         dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
                                 self._video_time_base())
         total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
-        try:
-            shared = None if share is None else share.reader(bar_line)
-            with closing(bag.messages(wanted, raw=True, shared=shared)) as messages:  # closed: the share is left
-                for msg in progress(messages, total=total, desc=f"decode {bag.path.name}", unit="msg",
-                                    position=bar_line):
-                    dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
-        except BagTruncatedError as err:
-            self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
-                                     "lost": err.lost}
-            self._damage(f"bag truncated: {err}")
-        return dispatcher.finish()
+        with existing_objects_frozen():
+            try:
+                shared = None if share is None else share.reader(bar_line)
+                with closing(bag.messages(wanted, raw=True, shared=shared)) as messages:  # closed: leaves the share
+                    for msg in progress(messages, total=total, desc=f"decode {bag.path.name}", unit="msg",
+                                        position=bar_line):
+                        dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)
+            except BagTruncatedError as err:
+                self.qa["truncation"] = {"file": err.path, "offset": err.offset, "messages_read": err.messages_read,
+                                         "lost": err.lost}
+                self._damage(f"bag truncated: {err}")
+            return dispatcher.finish()
 
     def _pass_in_child(self, path: Path, bag: BagReader, wanted: list[str], topics: dict[str, str], number: int,
                        share: SharedChunks | None) -> PassResult:
