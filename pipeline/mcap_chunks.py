@@ -112,7 +112,6 @@ class McapChunks:
                 if k + 1 < len(groups):
                     ahead = pool.submit(load, fd, groups[k + 1])
                 yield from _sorted_messages(self.path, loaded, channel_ids)
-                del loaded  # views of shared slots end here
                 if shared is not None:
                     shared.release(groups[k])
         finally:

@@ -43,6 +43,7 @@ from pipeline.bags import BagEmptyError, BagReader
 from pipeline.config import to_jsonable
 from pipeline.errors import BagTruncatedError, ConfigError
 from pipeline.gc_freeze import existing_objects_frozen
+from pipeline.malloc_tuning import keep_freed_memory
 from pipeline.progress import progress
 from pipeline.rig_bundle import RigBundle, load_rig
 from pipeline.shards import ShardWriter
@@ -74,6 +75,7 @@ def run(params: DecodeParams, inputs: StageInputs, out: Path) -> int:
     if metadata_path is not None and not metadata_path.is_file():
         raise ConfigError(f"--metadata {metadata_path}: no such file; pass the Ouster sensor's metadata JSON")
     STAGE.check_inputs(inputs)  # --bag given, and every path given exists
+    keep_freed_memory()  # megabyte buffers come and go many times a second (pipeline/malloc_tuning.py)
     bag_in, rig_dir = inputs["bag"], inputs.get("rig")
     assert bag_in is not None  # check_inputs refuses a missing required input
     bag, out = Path(bag_in), Path(out)
