@@ -113,7 +113,8 @@ class SharedChunks:
 
 class ChunkReader:
     """One process's use of a `SharedChunks`: `acquire` each chunk (on its loading thread), `release` a group once
-    delivered, `leave` at the end (also when stopping early)."""
+    delivered, `leave` at the end (also when stopping early; leaving again does nothing). As a context manager it
+    leaves on exit."""
 
     def __init__(self, share: SharedChunks, number: int) -> None:
         self.share = share
@@ -122,6 +123,12 @@ class ChunkReader:
         self.left = False
         with share.cond:
             share.pids[number] = os.getpid()
+
+    def __enter__(self) -> ChunkReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.leave()
 
     def acquire(self, p: int, decompress: Callable[[], bytes]) -> memoryview | bytes:
         """Chunk p's records: a view of its slot once some process has put them there (this one when it is

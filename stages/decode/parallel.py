@@ -94,7 +94,8 @@ def run_passes(groups: list[list[str]], here: Pass, forked: Pass, shards: ShardW
     """A pass over each group of topics, the first `here`, the others `forked` in children; merged results.
 
     A child that raises re-raises its error here (an `OctoError` as itself, anything else as a
-    `DecodeProcessError` with the child's traceback); the other children are stopped.
+    `DecodeProcessError` with the child's traceback); the other children are stopped. When this process's own pass
+    fails with an `OctoError` after a child has sent its failure, the child's error is raised.
     """
     ctx = multiprocessing.get_context("fork")
     children: list[tuple[ForkProcess, Connection, list[str]]] = []
@@ -105,7 +106,13 @@ def run_passes(groups: list[list[str]], here: Pass, forked: Pass, shards: ShardW
             process.start()
             send.close()
             children.append((process, receive, topics))
-        results = [here(groups[0], 0)]
+        try:
+            results = [here(groups[0], 0)]
+        except OctoError:  # a child that failed first is the cause (this process may only have found it gone)
+            for process, receive, topics in children:
+                if receive.poll():
+                    _receive(process, receive, topics)  # raises the child's error; an "ok" falls through
+            raise
         for process, receive, topics in children:
             result, part = _receive(process, receive, topics)
             shards.merge_part(part)

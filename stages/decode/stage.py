@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from contextlib import closing
+from contextlib import closing, nullcontext
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -251,10 +251,10 @@ class _Session:
         dispatcher = Dispatcher(self.shards, self.params, self.router, self.rig, self._lidar_metadata, topics,
                                 self._video_time_base())
         total = None if wanted is None else sum(self.qa["input"]["topics"][t]["messages"] for t in wanted)
-        with existing_objects_frozen():
+        shared = None if share is None else share.reader(bar_line)
+        with existing_objects_frozen(), shared or nullcontext():  # the share is left whatever happens
             try:
-                shared = None if share is None else share.reader(bar_line)
-                with closing(bag.messages(wanted, raw=True, shared=shared)) as messages:  # closed: leaves the share
+                with closing(bag.messages(wanted, raw=True, shared=shared)) as messages:
                     for msg in progress(messages, total=total, desc=f"decode {bag.path.name}", unit="msg",
                                         position=bar_line):
                         dispatcher.feed(msg.topic, msg.msgtype, msg.log_time_ns, msg.data, bag.deserialize)

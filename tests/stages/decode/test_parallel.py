@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -91,3 +92,19 @@ def test_a_failing_child_fails_the_decode(tmp_path: Path, topic: str, error: typ
     with pytest.raises(error, match=text), ShardWriter(tmp_path / "out", "decode", {}) as shards:
         run_passes([["/a"], [topic]], _pass, _pass, shards)
     assert not (tmp_path / "out").exists()  # nothing half-written taken as complete
+
+
+@pytest.mark.parametrize(("topic", "error", "text"), [
+    ("/bag_error", BagError, "CRC mismatch"),
+    ("/dies", DecodeProcessError, "exit code 3"),
+])
+def test_the_error_of_a_child_that_failed_first_wins_over_the_parents(tmp_path: Path, topic: str, error: type,
+                                                                     text: str) -> None:
+    """The parent's pass fails because its child is gone (as a shared-chunk wait finds it): the child's cause is
+    what the decode reports."""
+    def parent(group: list[str], _number: int) -> PassResult:
+        time.sleep(1.0)  # the child fails meanwhile
+        raise BagError("decode process 1 ended while the decode processes shared the bag's decompressed chunks")
+
+    with pytest.raises(error, match=text), ShardWriter(tmp_path / "out", "decode", {}) as shards:
+        run_passes([["/a"], [topic]], parent, _pass, shards)
