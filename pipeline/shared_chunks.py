@@ -87,7 +87,8 @@ class SharedChunks:
         share (fewer than two processes read chunks) or the ring would need more than `max_bytes`.
 
         `chunk_bytes`: each chunk's uncompressed size. The ring has the slots its groups need (each process's
-        current and next group, spanned by chunk number) or, when more fit, as many as fit in `ring_bytes`.
+        current and next group, spanned by chunk number) or, when more fit, as many as fit in `ring_bytes` (at
+        most one per chunk read).
         """
         reading = [g for g in groups if g]
         if len(reading) < 2:
@@ -96,7 +97,7 @@ class SharedChunks:
         slot_bytes = max(chunk_bytes[p] for p in read)
         needed = 1 + max(max(b) - min(a) for process_groups in reading
                          for a, b in zip(process_groups, process_groups[1:] + [process_groups[-1]], strict=True))
-        slots = max(needed, ring_bytes // max(slot_bytes, 1))
+        slots = max(needed, min(len(read), ring_bytes // max(slot_bytes, 1)))  # never more slots than chunks read
         if needed * slot_bytes > max_bytes or slot_bytes == 0:
             return None
         return cls(path, groups, len(chunk_bytes), slots, slot_bytes, poll_s)

@@ -196,8 +196,12 @@ def test_plan_shares_only_between_readers_and_within_its_memory_bound(tmp_path: 
     assert share.slot_bytes == max(sizes[p] for gs in groups for g in gs for p in g)
     share.close()
     assert SharedChunks.plan(path, groups, sizes, max_bytes=needed * share.slot_bytes - 1) is None
-    bigger = _plan(chunks, id_sets, ring_bytes=4 * needed * share.slot_bytes)
-    assert bigger.slots == 4 * needed
+    bigger = _plan(chunks, id_sets, ring_bytes=2 * needed * share.slot_bytes)
+    assert bigger.slots == 2 * needed
     bigger.close()
+    read = {p for gs in groups for g in gs for p in g}
+    whole = _plan(chunks, id_sets, ring_bytes=2**40)
+    assert whole.slots == len(read)  # never more slots than chunks read
+    whole.close()
     with pytest.raises(ValueError, match="planned for other channels"):
         list(chunks.messages(set(), _plan(chunks, id_sets).reader(0)))  # reads no chunk: not what was planned
