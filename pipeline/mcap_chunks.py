@@ -223,4 +223,4 @@ def _sorted_messages(path: Path, loaded: list[tuple[int, bytes | memoryview]],
         order = np.lexsort((np.arange(len(times)), chunk_offsets, t)).tolist()
     for i in order:
         channel, start, stop = spans[i]
-        yield channel, times[i], bytes(loaded[owners[i]][1][start:stop])  # a copy: a shared slot is reused
+        yield channel, times[i], bytes(loaded[owners[i]][1][start:stop])  # bytes, never a view: slots are reused
