@@ -44,7 +44,7 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from pipeline.cdr_views import CDR_LE, COMPILED_TYPES, VIEWS, compiled_view
+from pipeline.cdr_views import CDR_LE, VIEW_TYPES, compiled_view
 from pipeline.config import SAFE_LOADER
 from pipeline.errors import BagError, BagTruncatedError
 from pipeline.mcap_chunks import McapChunks
@@ -510,7 +510,7 @@ class BagReader:
             )
         self.default_typestore = _with_aliases(typestore or rig_typestore())
         self._own_types = typestore is None  # the default typestore holds our definitions
-        self._views: dict[str, Callable[[bytes], Any]] = {}  # msgtype -> zero-copy view (pipeline.cdr_views)
+        self._views: dict[str, Callable[[bytes], Any]] = {}  # msgtype -> compiled view (pipeline.cdr_views)
         self._reader: AnyReader | None = None
         self._salvage: _Salvage | None = None
         self._indexed: _McapIndexed | None = None
@@ -618,13 +618,11 @@ class BagReader:
                     "; ".join(diffs),
                 )
         if cdr and self._own_types:
-            types = {c.msgtype for c in connections}
-            self._views = {t: VIEWS[t] for t in types & VIEWS.keys()
-                           if t not in differs and t not in self.schema_conflicts}
             fielddefs = self.default_typestore.fielddefs
-            for conn in connections:  # compiled views only where every nested definition the bag gives is ours
+            self._views = {}
+            for conn in connections:  # a view only where the bag defines the type, and all nested in it, as ours
                 t = conn.msgtype
-                if t not in COMPILED_TYPES or t in differs or t in self.schema_conflicts:
+                if t not in VIEW_TYPES or t in differs or t in self.schema_conflicts:
                     continue
                 if conn.msgdef.data and not same_definitions(t, theirs, fielddefs):
                     continue
@@ -742,8 +740,8 @@ class BagReader:
             yield BagMessage(topic, msgtype, t_ns, data if raw else salvage.deserialize(data, msgtype))
 
     def deserialize(self, data: bytes, msgtype: str) -> Any:
-        """Deserialise one raw message of `msgtype` with the bag's definitions (a zero-copy or compiled view for
-        the decode's message types when the bag's definition is ours: `pipeline.cdr_views`)."""
+        """Deserialise one raw message of `msgtype` with the bag's definitions (a compiled view for the decode's
+        message types when the bag's definition is ours: `pipeline.cdr_views`)."""
         view = self._views.get(msgtype)
         if view is not None and data[:2] == CDR_LE:
             return view(data)

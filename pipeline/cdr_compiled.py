@@ -9,7 +9,7 @@ or byte sequences between runs of fixed-size fields, so it can be read with a ha
 `compile_view(msgtype, fielddefs)` returns a reader `bytes -> object` whose result has the attributes of
 rosbags' message (nested messages as named tuples of their fields, constants as class attributes), with these
 differences: a fixed array is a
-tuple, a uint8[] sequence a read-only uint8 numpy view of the message bytes (as in `pipeline.cdr_views`).
+tuple, a uint8[] sequence a read-only uint8 numpy view of the message bytes (no copy).
 Supported fields: bool, byte, char, (u)int8-64, float32/64, string; fixed arrays of those (not of strings);
 nested messages; sequences of uint8. Another field (a sequence of another type, a wstring, a bounded string, an
 array of messages) makes `compile_view` return None (rosbags reads the type).

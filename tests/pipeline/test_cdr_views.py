@@ -1,5 +1,5 @@
-"""Zero-copy CDR views (pipeline.cdr_views): equal to rosbags field by field, damage raises, used only when
-the bag's definition is ours."""
+"""Compiled CDR views (pipeline.cdr_views, pipeline.cdr_compiled): equal to rosbags field by field, damage
+raises, used only when the bag's definition is ours."""
 
 from __future__ import annotations
 
@@ -11,12 +11,15 @@ import pytest
 
 from pipeline.bags import BagReader
 from pipeline.cdr_compiled import compile_view
-from pipeline.cdr_views import COMPILED_TYPES, VIEWS, compiled_view, event_packet, packet_msg
+from pipeline.cdr_views import VIEW_TYPES, compiled_view
 from schemas.messages import custom_msg_texts, rig_typestore
 
 EVENT_PACKET = "event_camera_msgs/msg/EventPacket"
 PACKET_MSG = "ouster_sensor_msgs/msg/PacketMsg"
 STORE = rig_typestore()
+event_packet = compiled_view(EVENT_PACKET, STORE.fielddefs)
+packet_msg = compiled_view(PACKET_MSG, STORE.fielddefs)
+assert event_packet is not None and packet_msg is not None
 
 
 def _event_packet(frame_id: str, encoding: str, n_bytes: int, seq: int) -> Any:
@@ -93,9 +96,12 @@ def test_views_on_a_real_driver_bag_equal_rosbags(fixtures_dir: Path) -> None:
     assert n == 105
 
 
-def test_views_are_only_for_our_types() -> None:
-    assert set(VIEWS) == {EVENT_PACKET, PACKET_MSG}
-    assert all(compiled_view(t, STORE.fielddefs) is not None for t in COMPILED_TYPES)
+def test_views_are_only_for_the_decodes_types_and_each_compiles() -> None:
+    assert set(VIEW_TYPES) == {
+        EVENT_PACKET, PACKET_MSG, "sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix", "nav_msgs/msg/Odometry",
+        "vectornav_msgs/msg/TimeGroup", "ouster_http_node/msg/TimeStatus", "can_msgs/msg/Frame",
+        "flir_camera_msgs/msg/ImageMetaData", "ffmpeg_image_transport_msgs/msg/FFMPEGPacket"}
+    assert all(compiled_view(t, STORE.fielddefs) is not None for t in VIEW_TYPES)
 
 
 _DTYPES = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "int8": np.int8, "uint8": np.uint8,
@@ -145,7 +151,7 @@ def _assert_same(view: Any, ref: Any, path: str) -> None:
         assert type(view) is type(ref) and view == ref, (path, view, ref)
 
 
-@pytest.mark.parametrize("msgtype", COMPILED_TYPES)
+@pytest.mark.parametrize("msgtype", VIEW_TYPES)
 def test_compiled_views_equal_rosbags(msgtype: str) -> None:
     """Random values, strings of every length 0-10 (each moves the alignment of what follows)."""
     view = compiled_view(msgtype, STORE.fielddefs)
@@ -156,7 +162,7 @@ def test_compiled_views_equal_rosbags(msgtype: str) -> None:
         _assert_same(view(data), STORE.deserialize_cdr(data, msgtype), msgtype)
 
 
-@pytest.mark.parametrize("msgtype", COMPILED_TYPES)
+@pytest.mark.parametrize("msgtype", VIEW_TYPES)
 def test_every_truncation_of_a_compiled_view_raises_value_error(msgtype: str) -> None:
     view = compiled_view(msgtype, STORE.fielddefs)
     assert view is not None
@@ -176,7 +182,7 @@ def test_types_with_fields_the_compiler_does_not_read_get_no_view() -> None:
 
 def test_the_decode_types_of_the_mini_bag_read_through_views_equal_rosbags(mini_run: Path) -> None:
     with BagReader(mini_run / "bag") as reader:
-        present = {m for m in reader.topics.values() for m in [m.msgtype]} & set(COMPILED_TYPES)
+        present = {summary.msgtype for summary in reader.topics.values()} & set(VIEW_TYPES)
         assert len(present) >= 6 and present <= reader._views.keys()
         for msg in reader.messages(raw=True):
             if msg.msgtype in present:
