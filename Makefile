@@ -12,8 +12,10 @@ DEBIAN_PACKAGES := libusb-1.0-0
 
 .PHONY: run test test-fast lint setup sysdeps clean
 
-# dvc runs the stage commands (`octo ...`) through the shell: put the virtualenv first on PATH.
+# dvc runs the stage commands (`octo ...`) through the shell: put the virtualenv first on PATH. dvc.yaml is
+# generated from the registry and params.yaml (`octo dvc-yaml`): regenerated first, so an edited sequence list runs.
 run: setup
+	$(VENV)/bin/octo dvc-yaml
 	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
 	@echo "report: $(CURDIR)/data/mini/report/report.html"
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 import types
 import typing
@@ -28,7 +29,9 @@ import click
 from app.batch import run_batch
 from app.info import print_bag_info
 from app.registry import STAGES, per_sequence_stages
-from pipeline.errors import OctoError
+from pipeline.config import read_yaml
+from pipeline.dvc_check import drift, render_dvc_yaml
+from pipeline.errors import ConfigError, OctoError
 from pipeline.stage_contract import Stage, cli_option
 
 
@@ -98,6 +101,7 @@ def _stage_command(stage: Stage) -> click.Command:
                                 help=f"Output directory (replaced; default: SEQUENCE_DIR/{stage.output})."))
 
     def callback(**kwargs: Any) -> None:
+        _refuse_a_stale_dag()
         sequence_dir: Path | None = kwargs.get("sequence_dir")
         across = stage.foreach == "modalities"
         inputs: dict[str, Path | None] = {}
@@ -121,8 +125,43 @@ def _stage_command(stage: Stage) -> click.Command:
     return click.Command(stage.command, params=options, callback=callback, help=stage.summary)
 
 
+def _refuse_a_stale_dag() -> None:
+    """Under `dvc repro` (DVC sets DVC_ROOT), stop before any work when the root's dvc.yaml no longer follows its
+    params.yaml: DVC would run the cross-sequence stages without the new sequences' inputs, or fail on removed
+    ones (`pipeline.dvc_check`)."""
+    root = os.environ.get("DVC_ROOT")
+    if not root or not (Path(root) / "dvc.yaml").is_file() or not (Path(root) / "params.yaml").is_file():
+        return
+    problems = drift(STAGES.values(), Path(root) / "dvc.yaml", Path(root) / "params.yaml")
+    if problems:
+        raise ConfigError(f"{Path(root) / 'dvc.yaml'} does not follow {Path(root) / 'params.yaml'} "
+                          f"({problems[0]}{'; ...' if len(problems) > 1 else ''}): run `octo dvc-yaml` in {root}, "
+                          "then `dvc repro` again")
+
+
 for _stage in STAGES.values():
     octo.add_command(_stage_command(_stage))
+
+
+@octo.command("dvc-yaml")
+@click.option("--params", "params_path", type=click.Path(path_type=Path), default=Path("params.yaml"),
+              show_default=True, help="params.yaml listing the sequences and each stage's parameters.")
+@click.option("--out", "dvc_path", type=click.Path(path_type=Path), default=Path("dvc.yaml"), show_default=True,
+              help="The dvc.yaml to write (or to check).")
+@click.option("--check", is_flag=True, help="Write nothing; list how the file differs and exit 1 when it does.")
+def dvc_yaml(params_path: Path, dvc_path: Path, check: bool) -> None:
+    """Write dvc.yaml from the stage registry and params.yaml (run it after changing the sequences)."""
+    text = render_dvc_yaml(STAGES.values(), read_yaml(params_path))
+    if check:
+        problems = drift(STAGES.values(), dvc_path, params_path) if dvc_path.is_file() else [f"{dvc_path}: missing"]
+        for line in problems:
+            click.echo(line)
+        sys.exit(1 if problems else 0)
+    problems = drift(STAGES.values(), dvc_path, params_path) if dvc_path.is_file() else ["new"]
+    tmp = dvc_path.with_name(f".{dvc_path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(dvc_path)
+    click.echo(f"octo dvc-yaml: wrote {dvc_path}" + ("" if problems else " (unchanged in meaning)"))
 
 
 @octo.command()

@@ -68,6 +68,19 @@ class SimContext:
         return self._frames[name]
 
     @cached_property
+    def last_measurement_ns(self) -> int:
+        """Main time of the latest sample any sensor takes (int64 ns): a scan that starts before `t_end_ns`
+        fires its columns after it, a frame triggered before it is exposed after it. Truth covers up to here."""
+        ends = [self.t_end_ns]
+        if self.lidar_schedule.start_ns.size:
+            ends.append(int(self.lidar_schedule.end_ns[-1]))
+        for spec in self.preset.rgb_cameras:
+            frames = self.camera_frames(spec.name)
+            if frames.trigger_ns.size:
+                ends.append(int(frames.trigger_ns[-1] + frames.exposure_us[-1] * 1000))
+        return max(ends)
+
+    @cached_property
     def depth_truth_frames(self) -> np.ndarray:
         """Sorted int64 indices of the left RGB camera's frames that get depth/flow truth (empty when none is
         written): the frame nearest each scan end (`schedule.depth_truth_frames`)."""

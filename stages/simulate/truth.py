@@ -34,7 +34,7 @@ z up; camera optical frames are x right, y down, z forward. Parquet directories 
 
 | path | content |
 |---|---|
-| `trajectory/` | at 1 kHz: `t_ns`, `world_T_body_RC` (rows 0-2 of the 4x4 pose), body and world velocity (m/s), body angular velocity (rad/s) |
+| `trajectory/` | at 1 kHz from the recording's start to the first ms at or after the last sample any sensor takes (a scan started before the end fires its last columns up to a scan period later; past the end of the drive the car rests): `t_ns`, `world_T_body_RC` (rows 0-2 of the 4x4 pose), body and world velocity (m/s), body angular velocity (rad/s) |
 | `clocks/<sensor>/` | the exact clock map as knots (`t_dev_ns`, `t_ns`), piecewise linear between knots. Sensors: imu (VectorNav timestartup), lidar (Ouster oscillator before its first sync pulse), cameras (FLIR camera_time), event cameras (sensor µs clock, as ns), host (bag record clock, Unix epoch) |
 | `clocks/lidar_locked.json` | the Ouster's pulse-locked timestamp model after lock: `locked` (false: it never saw a sync pulse, fault `lidar_sync_unplugged`), `second_offset` (t_dev = (s + second_offset) s at pulse s), lock time, and the pulse detection times; before the lock its timestamps are the oscillator's (`clocks/lidar/`) |
 | `pulses/` | every Teensy pulse: `line` (EVENT, LIDAR, IMU, RGB_1HZ; RGB_L is the 100 Hz trigger, listed in frames/), main `second`, code `k` (0..6, -1 plain, -2 spurious fault), `rise_ns`, `fall_ns` |
@@ -57,8 +57,10 @@ def write_truth(shards: ShardWriter, ctx: SimContext, scene: object | None) -> N
     traj = ctx.trajectory
     table = shards.table("truth/trajectory", TRAJECTORY)
     step, chunk = NS_PER_MS, 2 * NS_PER_S  # 1 kHz, in 2 s chunks (trajectory cost is samples x ramps)
-    for t0 in range(ctx.t_start_ns, ctx.t_end_ns + 1, chunk):
-        t_ns = np.arange(t0, min(t0 + chunk, ctx.t_end_ns + 1), step, dtype=np.int64)
+    # to the first ms at or after the last sample any sensor takes (after t_end_ns the car rests where it stopped)
+    t_stop_ns = ctx.t_start_ns + -(-(ctx.last_measurement_ns - ctx.t_start_ns) // step) * step
+    for t0 in range(ctx.t_start_ns, t_stop_ns + 1, chunk):
+        t_ns = np.arange(t0, min(t0 + chunk, t_stop_ns + 1), step, dtype=np.int64)
         pose = traj.world_T_body(t_ns)
         cols: dict[str, np.ndarray] = {"t_ns": t_ns}
         for r in range(3):

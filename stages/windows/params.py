@@ -28,12 +28,15 @@ class WindowsParams:
         (centred on the window) resampled at imu_rate_hz; a window is dropped when the IMU has a gap longer than
         imu_max_gap_ms inside it, or a frame has no left RGB frame within max_pair_gap_ms of its scan, or no event
         readout within event_max_gap_ms of that RGB frame.
-    Sampling: train_stride_s between training windows, eval_stride_s between val/test windows (>= the window:
-        no overlap); min_speed_mps: a window whose mean body speed is lower is "standing still" and dropped.
+    Sampling: train_stride_s between training windows, eval_stride_s at least between val/test windows, which
+        moreover share no raw sample (scan, RGB frame, event readout, IMU sample the interpolation reads) with each
+        other: with the 1.6 s IMU span they start at least 1.6 s apart; min_speed_mps: a window whose mean body
+        speed is lower is "standing still" and dropped.
     Splits: the recording is cut into blocks of split_block_s from the first time all its windowed sensors have
         data; block k belongs to split
-        split_cycle[k % len(split_cycle)]; a window whose IMU span reaches into a block of another split is
-        dropped (no window, nor its IMU context, in two splits).
+        split_cycle[k % len(split_cycle)]; a window whose IMU span reaches into a block of another split, or that
+        reads a raw sample a window of another split reads, is dropped (`stages.windows.plan`: no raw sample feeds
+        two splits).
     Images: image_px (side of the square RGB and event images: the centred square of the rectified image,
         area-averaged), lidar_fov_deg (the forward field of view kept of the range image).
     Storage: windows_per_shard (windows per shard directory of .npy arrays); qa_figures: a figure of the first

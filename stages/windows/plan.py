@@ -5,10 +5,17 @@ frame nearest its reference time and the event readout nearest that frame; its *
 mid-exposure times (the events are read out there, the ego-motion targets are taken there). Its IMU span is
 `imu_window_ns` centred on the middle of its first and last slot times.
 
+A window's *footprint* is, per sensor, the range of raw samples it reads: its scans, RGB frames and event
+readouts (first to last), and the IMU samples its interpolation reads (the last sample at or before the first grid
+time to the first at or after the last). No raw sample feeds windows of two splits, and windows of a
+`disjoint_splits` split (val, test) share no sample with each other either. The unit for events is the readout:
+a readout's leaky integrators also remember events up to a few tau (44 ms at most) before it, which is not counted.
+
 Candidates are tried in scan order. A candidate whose first slot comes sooner than its split's stride after the
-last accepted window of that split is passed over silently (that is sampling); any other candidate that is not
-accepted is counted under the first reason it fails (`REJECT_REASONS`), so a long standstill shows as many
-rejected candidates, one per scan tried.
+last accepted window of that split, or that shares a sample with an accepted window of its own disjoint split, is
+passed over silently (that is sampling); any other candidate that is not accepted is counted under the first
+reason it fails (`REJECT_REASONS`; one that shares a sample with a window of another split counts as
+`split_boundary`), so a long standstill shows as many rejected candidates, one per scan tried.
 """
 
 from __future__ import annotations
@@ -59,6 +66,10 @@ class PlanRules:
     min_speed_mps: float
     split_block_ns: int
     split_cycle: tuple[str, ...]
+    disjoint_splits: tuple[str, ...] = ("val", "test")
+
+
+FOOTPRINT_SENSORS = ("scan", "rgb", "events", "imu")
 
 
 @dataclass(frozen=True)
@@ -103,12 +114,22 @@ def imu_grid_ns(t0_ns: int, samples: int, window_ns: int) -> np.ndarray:
     return t0_ns + (np.arange(samples, dtype=np.int64) * window_ns) // samples
 
 
-def _imu_gap_ok(imu_t_ns: np.ndarray, t0: int, t1: int, max_gap_ns: int) -> bool:
-    lo = int(np.searchsorted(imu_t_ns, t0, side="right")) - 1
-    hi = int(np.searchsorted(imu_t_ns, t1, side="left"))
+def imu_sample_range(imu_t_ns: np.ndarray, t0_ns: int, t_last_ns: int) -> tuple[int, int]:
+    """(lo, hi) indices of the raw IMU samples that linear interpolation onto [t0_ns, t_last_ns] reads: the last
+    sample at or before t0_ns to the first at or after t_last_ns (lo < 0 or hi >= len: the span is not covered)."""
+    return (int(np.searchsorted(imu_t_ns, t0_ns, side="right")) - 1,
+            int(np.searchsorted(imu_t_ns, t_last_ns, side="left")))
+
+
+def _imu_gap_ok(imu_t_ns: np.ndarray, lo: int, hi: int, max_gap_ns: int) -> bool:
     if lo < 0 or hi >= imu_t_ns.size:
         return False
     return bool(np.max(np.diff(imu_t_ns[lo:hi + 1])) <= max_gap_ns)
+
+
+def _shares_samples(lo: np.ndarray, reach: np.ndarray) -> bool:
+    """Whether a footprint starting at `lo` (per sensor) overlaps windows that reach up to `reach` (per sensor)."""
+    return bool(np.any(lo <= reach))
 
 
 def _split_of(t_ns: int, inputs: PlanInputs, rules: PlanRules) -> str:
@@ -126,6 +147,8 @@ def plan_windows(inputs: PlanInputs, rules: PlanRules,
     offsets = np.arange(rules.frames, dtype=np.int64) * rules.step_scans
     counts = dict.fromkeys(REJECT_REASONS, 0)
     next_allowed = dict.fromkeys(rules.split_cycle, np.iinfo(np.int64).min)
+    # per split, the last raw sample (per FOOTPRINT_SENSORS) any accepted window of that split reads
+    reach = {split: np.full(len(FOOTPRINT_SENSORS), np.iinfo(np.int64).min) for split in rules.split_cycle}
     rows: list[tuple[Any, ...]] = []
     for first in inputs.scan_ids:
         pos = [position.get(int(first + o), -1) for o in offsets]
@@ -138,6 +161,10 @@ def plan_windows(inputs: PlanInputs, rules: PlanRules,
         if int(slot_t[0]) < next_allowed[split]:
             continue
         ev_i = nearest_index(inputs.event_t_ns, slot_t)
+        imu_lo, imu_hi = imu_sample_range(inputs.imu_t_ns, t0, t_last)
+        lo = np.array([first, rgb_i[0], ev_i[0], imu_lo], np.int64)
+        if split in rules.disjoint_splits and _shares_samples(lo, reach[split]):
+            continue
         reason = None
         if min(pos) < 0:
             reason = "missing_scan"
@@ -147,9 +174,10 @@ def plan_windows(inputs: PlanInputs, rules: PlanRules,
             reason = "no_event_frame"
         elif slot_t[0] < inputs.trajectory_span_ns[0] or slot_t[-1] > inputs.trajectory_span_ns[1]:
             reason = "outside_trajectory"
-        elif not _imu_gap_ok(inputs.imu_t_ns, t0, t_last, rules.imu_max_gap_ns):
+        elif not _imu_gap_ok(inputs.imu_t_ns, imu_lo, imu_hi, rules.imu_max_gap_ns):
             reason = "imu_gap"
-        elif _split_of(t_last, inputs, rules) != split:
+        elif _split_of(t_last, inputs, rules) != split or any(
+                _shares_samples(lo, reach[other]) for other in reach if other != split):
             reason = "split_boundary"
         if reason is None:
             speed = float(np.mean(speed_at(slot_t)))
@@ -161,6 +189,8 @@ def plan_windows(inputs: PlanInputs, rules: PlanRules,
         rows.append((inputs.scan_ids[pos], scan_t, inputs.rgb_frame[rgb_i], slot_t, ev_i,
                      np.int64(t0), np.str_(split), np.float64(speed)))
         next_allowed[split] = int(slot_t[0]) + rules.stride_ns[split] - rules.stride_tolerance_ns
+        hi = np.array([inputs.scan_ids[pos[-1]], rgb_i[-1], ev_i[-1], imu_hi], np.int64)
+        reach[split] = np.maximum(reach[split], hi)
     return _stack(rows, rules.frames), counts
 
 

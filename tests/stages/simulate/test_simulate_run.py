@@ -190,6 +190,21 @@ def test_imu_truth_is_physical(mini_run: Path) -> None:
     np.testing.assert_array_equal([m.timestartup for m in times], sorted(imu["t_dev_ns"]))
 
 
+def test_truth_trajectory_covers_every_sample_the_bag_holds(mini_run: Path) -> None:
+    """The last scan starts before the recording's end and fires its columns up to a scan period after it; the
+    last frames are exposed after it: the trajectory must reach them all (issue 22, item 3)."""
+    traj_t = np.array(_truth(mini_run, "trajectory")["t_ns"])
+    assert np.all(np.diff(traj_t) == 1_000_000)
+    latest = {"lidar columns": max(_truth(mini_run, "lidar/index")["last_column_t_ns"]),
+              "imu": max(_truth(mini_run, "imu")["t_ns"]), "gps": max(_truth(mini_run, "gps")["t_ns"]),
+              "can": max(_truth(mini_run, "can")["t_ns"])}
+    frames = _truth(mini_run, "cam0/frames")
+    latest["cam0 exposure end"] = max(np.array(frames["t_trigger_ns"]) + np.array(frames["exposure_us"]) * 1000)
+    for what, t in latest.items():
+        assert traj_t[0] <= t <= traj_t[-1], (what, t, traj_t[-1])
+    assert traj_t[-1] - max(latest.values()) < 1_000_000  # and no further than the next ms
+
+
 def test_flir_line_status_marks_the_frames_exposed_during_coded_pulses(mini_run: Path) -> None:
     frames = _truth(mini_run, "cam0/frames")
     pulses = _truth(mini_run, "pulses")

@@ -6,7 +6,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from stages.windows.plan import PlanInputs, PlanRules, imu_grid_ns, nearest_index, plan_windows, step_in_scans
+from stages.windows.plan import (
+    PlanInputs,
+    PlanRules,
+    imu_grid_ns,
+    imu_sample_range,
+    nearest_index,
+    plan_windows,
+    step_in_scans,
+)
 
 MS = 1_000_000
 S = 1_000_000_000
@@ -107,3 +115,28 @@ def test_step_in_scans_rounds_the_spacing_over_the_scan_period() -> None:
     assert step_in_scans(ids, ids * 100 * MS, 0.2) == 2
     assert step_in_scans(ids, ids * 50 * MS, 0.2) == 4
     assert step_in_scans(ids[::2], ids[::2] * 100 * MS, 0.2) == 2  # missing scans do not change the period
+
+
+def test_no_raw_sample_in_two_splits_and_held_out_windows_disjoint() -> None:
+    """Footprints (scans, frames, readouts, the IMU samples interpolation reads) per window: windows of two
+    splits never share one, held-out windows of one split neither; training windows do (0.4 s stride)."""
+    inputs = _inputs()
+    plan, counts = plan_windows(inputs, RULES, _speed)
+    spans = []
+    for w in range(len(plan)):
+        t0 = int(plan.imu_t0_ns[w])
+        lo, hi = imu_sample_range(inputs.imu_t_ns, t0, int(imu_grid_ns(t0, RULES.imu_samples,
+                                                                         RULES.imu_window_ns)[-1]))
+        spans.append({"scan": (plan.scans[w, 0], plan.scans[w, -1]), "rgb": (plan.rgb_frame[w, 0],
+                      plan.rgb_frame[w, -1]), "imu": (lo, hi)})
+    train_overlaps = 0
+    for a in range(len(plan)):
+        for b in range(a + 1, len(plan)):
+            overlap = any(spans[b][k][0] <= spans[a][k][1] for k in spans[a])
+            if plan.split[a] == plan.split[b] == "train":
+                train_overlaps += overlap
+            else:
+                assert not overlap, (a, plan.split[a], b, plan.split[b], spans[a], spans[b])
+    assert train_overlaps > 0
+    held = plan.slot_t_ns[plan.split == "val", 0]
+    assert np.all(np.diff(held) >= RULES.imu_window_ns)  # the IMU span, not only the 1.4 s of frames

@@ -127,3 +127,36 @@ def test_frame_datasets_give_distinct_frames_and_work_with_worker_processes(wind
     loader = torch.utils.data.DataLoader(rgb, batch_size=4, num_workers=2)
     batched = torch.cat([b[0] for b in loader])
     torch.testing.assert_close(batched, torch.stack([rgb[i][0] for i in range(len(rgb))]))
+
+
+def _raw_samples(table: dict[str, list], imu_t_ns: np.ndarray, w: int) -> dict[str, set[int]]:
+    """The raw samples window `w` reads, per sensor: its scans, RGB frames and event readouts, and the IMU
+    samples linear interpolation onto its grid touches (both neighbours of a grid time, one where it hits a
+    sample exactly)."""
+    grid = imu_grid_ns(int(table["imu_t0_ns"][w]), round(P.imu_window_s * P.imu_rate_hz), int(P.imu_window_s * 1e9))
+    left = np.searchsorted(imu_t_ns, grid, side="right") - 1
+    exact = imu_t_ns[left] == grid
+    imu = set(left.tolist()) | set((left + 1)[~exact].tolist())
+    return {"scan": set(table["scan"][w]), "rgb": set(table["rgb_frame"][w]), "events": set(table["event_frame"][w]),
+            "imu": imu}
+
+
+def test_no_raw_sample_feeds_two_splits_and_held_out_windows_share_nothing(
+        table: dict[str, list], windows_seed11_run: Path, odo_seed11_synced: tuple[Path, Path]) -> None:
+    from stages.clock_sync.api import read_synced_table
+
+    sensors = open_windows(windows_seed11_run).streams["windows"]["info"]["sensors"]
+    imu_t = np.sort(read_synced_table(odo_seed11_synced[1], f"{sensors['imu']}/imu", ["t_ns"])
+                    .column("t_ns").to_numpy().astype(np.int64))
+    splits = table["split"]
+    used = [_raw_samples(table, imu_t, w) for w in range(len(splits))]
+    held_pairs = 0
+    for a in range(len(splits)):
+        for b in range(a + 1, len(splits)):
+            if splits[a] == splits[b] == "train":
+                continue  # training windows may overlap (0.4 s stride)
+            held_pairs += splits[a] == splits[b]
+            for sensor in used[a]:
+                shared = used[a][sensor] & used[b][sensor]
+                assert not shared, (a, splits[a], b, splits[b], sensor, sorted(shared)[:4])
+    assert held_pairs >= 1  # the sequence has at least two windows of one held-out split to compare
