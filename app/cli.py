@@ -81,7 +81,7 @@ def _stage_command(stage: Stage) -> click.Command:
     """The click command of a stage, built from its declaration."""
     hints = get_type_hints(stage.params_type)
     options: list[click.Parameter] = []
-    if stage.foreach in ("sequences", "modalities"):
+    if stage.foreach != "simulate":
         options.append(click.Argument(["sequence_dir"], required=False, type=click.Path(path_type=Path)))
     input_names = [i.name for i in stage.inputs]
     for spec in stage.inputs:
@@ -103,7 +103,7 @@ def _stage_command(stage: Stage) -> click.Command:
     def callback(**kwargs: Any) -> None:
         _refuse_a_stale_dag()
         sequence_dir: Path | None = kwargs.get("sequence_dir")
-        across = stage.foreach == "modalities"
+        across = stage.across_field is not None
         inputs: dict[str, Path | None] = {}
         if sequence_dir is not None:
             inputs = {i.name: sequence_dir for i in stage.inputs} if across else stage.sequence_inputs(sequence_dir)
@@ -113,7 +113,8 @@ def _stage_command(stage: Stage) -> click.Command:
         params = stage.load_params(kwargs["params_path"], overrides, kwargs["params_section"])
         out = kwargs["out"]
         if out is None and sequence_dir is not None:
-            out = sequence_dir / stage.output / params.modality if across else sequence_dir / stage.output
+            out = (sequence_dir / stage.output / getattr(params, str(stage.across_field)) if across
+                   else sequence_dir / stage.output)
         if out is None:
             where = "DATA_DIR" if across else "SEQUENCE_DIR"
             raise click.UsageError(f"octo {stage.command}: give --out DIR (or a {where})")

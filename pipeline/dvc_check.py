@@ -8,9 +8,11 @@ dependencies, params and outputs are the ones the declaration implies:
   `code_deps`), params `[<name>]`, outs `[data/${item}/<output>]`;
 - simulated-sequence stages (`foreach: ${simulate}`): `octo <command> --params params.yaml --params-section
   <name>.${key} --out data/${key}/<output>`, params `[<name>.${key}]`, outs `[data/${key}/<output>]`;
-- per-modality stages over all sequences (`foreach: ${<name>.modalities}`): `octo <command> data --modality
-  ${item} --params params.yaml`, deps `data/<sequence>/<source>` for each sequence of the section's `sequences`
-  (listed: DVC cannot loop inside a stage) plus the code, params `[<name>]`, outs `[data/<output>/${item}]`.
+- stages over all sequences, once per entry of a params list (`foreach: ${<name>.modalities}` or
+  `${<name>.variants}`): `octo <command> data --modality ${item} --params params.yaml` (`--variant`), deps
+  `data/<sequence>/<source>` for each sequence of the section's `sequences` and `held_out_sequences` (listed: DVC
+  cannot loop inside a stage) plus the code, params `[<name>]`, outs `[data/<output>/${item}]`;
+- a `shared` input of a per-sequence stage is the dependency `data/<source>` (the same for every sequence).
 
 dvc.yaml may hold no stage the registry does not know, and params.yaml must hold every stage's section in a
 form its params dataclass accepts. `drift(...)` returns one line per difference (empty: in sync).
@@ -33,21 +35,22 @@ import yaml
 
 from pipeline.config import read_yaml
 from pipeline.errors import ConfigError
-from pipeline.stage_contract import Stage
+from pipeline.stage_contract import ACROSS, SEQUENCE_LISTS, Stage
 
 
 def expected_dvc_stage(stage: Stage, params_doc: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The dvc.yaml entry `stage` implies (see the module docstring); `params_doc` (params.yaml) is needed by
     per-modality stages, whose dependencies list the sequences of their section."""
     code = [f"stages/{stage.name}", *stage.code_deps, "schemas", "pipeline"]
-    if stage.foreach == "modalities":
+    shared = [f"data/{s}" for s in stage.shared_sources]
+    if stage.foreach in ACROSS:
         section = (params_doc or {}).get(stage.name) or {}
-        sequences = list(section.get("sequences") or [])
+        sequences = list(dict.fromkeys(q for key in SEQUENCE_LISTS for q in (section.get(key) or [])))
         return {
-            "foreach": f"${{{stage.name}.modalities}}",
+            "foreach": f"${{{stage.name}.{stage.foreach}}}",
             "do": {
-                "cmd": f"octo {stage.command} data --modality ${{item}} --params params.yaml",
-                "deps": [f"data/{q}/{s}" for q in sequences for s in stage.sources] + code,
+                "cmd": f"octo {stage.command} data --{ACROSS[stage.foreach]} ${{item}} --params params.yaml",
+                "deps": [f"data/{q}/{s}" for q in sequences for s in stage.sources] + shared + code,
                 "params": [stage.name],
                 "outs": [f"data/{stage.output}/${{item}}"],
             },
@@ -67,7 +70,7 @@ def expected_dvc_stage(stage: Stage, params_doc: Mapping[str, Any] | None = None
         "foreach": "${sequences}",
         "do": {
             "cmd": f"octo {stage.command} data/${{item}} --params params.yaml",
-            "deps": [f"data/${{item}}/{s}" for s in stage.sources] + code,
+            "deps": [f"data/${{item}}/{s}" for s in stage.sources] + shared + code,
             "params": [stage.name],
             "outs": [f"data/${{item}}/{stage.output}"],
         },

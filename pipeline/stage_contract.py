@@ -11,10 +11,13 @@ A stage is a package under `stages/` whose `__init__.py` holds one `Stage`:
 - `output`: the directory it writes in a sequence directory (`decoded`, `synced`, ...);
 - `run(params, inputs, out) -> exit code`, imported lazily (`lazy_run`), so that the CLI starts fast;
 - `foreach`: what DVC runs it over: `sequences` (once per sequence of params.yaml, the default), `simulate` (once
-  per simulated sequence), or `modalities`: once per entry of its params' `modalities`, over the outputs of all
-  the sequences of its params' `sequences` (e.g. one tokenizer per modality from every sequence's windows). Such
-  a stage's params have `sequences`, `modalities` and `modality` fields; its one input is the data folder that
-  holds `<sequence>/<source>` for each sequence; its output is `data/<output>/<modality>`.
+  per simulated sequence), or a list of its params (`ACROSS`: `modalities`, `variants`): once per entry, over the
+  outputs of all the sequences its params list (`sequences`, and `held_out_sequences` where it has them), e.g.
+  one tokenizer per modality from every sequence's windows. Such a stage's params have the list field, its
+  singular (`modality`, `variant`: the entry to run) and `sequences`; its one input is the data folder that holds
+  `<sequence>/<source>` for each sequence; its output is `data/<output>/<entry>`.
+- an input may be `shared`: written once for all sequences beside them (`data/<source>`, e.g. the tokenizers a
+  per-sequence stage applies), not inside each sequence directory.
 
 The CLI commands (`app.cli`), `octo batch`'s choices (`app.batch`) and the `dvc.yaml` drift check
 (`pipeline.dvc_check`) are all derived from these declarations.
@@ -34,7 +37,9 @@ from pipeline.errors import ConfigError
 
 StageInputs = Mapping[str, Path | None]
 RunFn = Callable[[Any, StageInputs, Path], int]
-Foreach = Literal["sequences", "simulate", "modalities"]
+Foreach = Literal["sequences", "simulate", "modalities", "variants"]
+ACROSS: dict[str, str] = {"modalities": "modality", "variants": "variant"}  # list of entries -> the entry's field
+SEQUENCE_LISTS = ("sequences", "held_out_sequences")  # the params fields naming the sequences an ACROSS stage reads
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,7 @@ class StageInput:
         recording itself); None for an input that is only an option (e.g. an Ouster metadata override).
     subpath: the path below `source` (`bag`, `rig`, `truth`), "" for the directory itself.
     required: a required input must exist; an optional one is passed as None when absent.
+    shared: the input lies beside the sequence directories (`<data>/<source>`), written once for all of them.
     """
 
     name: str
@@ -52,6 +58,7 @@ class StageInput:
     source: str | None = None
     subpath: str = ""
     required: bool = True
+    shared: bool = False
 
     @property
     def option(self) -> str:
@@ -62,7 +69,7 @@ class StageInput:
         """Where this input lies in a sequence directory (None when it is not part of the layout)."""
         if self.source is None:
             return None
-        path = sequence_dir / self.source
+        path = (sequence_dir.parent if self.shared else sequence_dir) / self.source
         return path / self.subpath if self.subpath else path
 
 
@@ -87,7 +94,17 @@ class Stage:
     @property
     def sources(self) -> tuple[str, ...]:
         """The sequence sub-directories this stage reads (its DVC data dependencies), in declaration order."""
-        return tuple(dict.fromkeys(i.source for i in self.inputs if i.source is not None))
+        return tuple(dict.fromkeys(i.source for i in self.inputs if i.source is not None and not i.shared))
+
+    @property
+    def shared_sources(self) -> tuple[str, ...]:
+        """The data-folder directories beside the sequences this stage reads (`shared` inputs)."""
+        return tuple(dict.fromkeys(i.source for i in self.inputs if i.source is not None and i.shared))
+
+    @property
+    def across_field(self) -> str | None:
+        """For a stage run once per entry of a params list (`ACROSS`), the field naming the entry; else None."""
+        return ACROSS.get(self.foreach)
 
     def sequence_inputs(self, sequence_dir: Path) -> dict[str, Path | None]:
         """Every input at its place in `sequence_dir`; an optional input that is absent there is None."""

@@ -40,6 +40,9 @@ from stages.windows.api import FrameDataset, input_statistics
 STAGE_NAME = "train_tokenizer"
 
 
+LOSS_MEAN_STEPS = 20  # train_loss_first / _last: means over this many steps (one step's loss is one noisy batch)
+
+
 def windows_dirs(data: Path, sequences: tuple[str, ...]) -> list[Path]:
     """`<data>/<sequence>/windows` of each sequence (an OctoError naming the missing ones and the fix)."""
     dirs = [data / s / "windows" for s in sequences]
@@ -84,8 +87,8 @@ def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
     metrics = evaluate(result.model, config, held_out, train_data, device, config.batch_size)
     n_params = sum(t.numel() for t in result.model.parameters())
     metrics.update(steps=result.step, resumed_from_step=result.resumed_from, train_frames=len(train_data),
-                   train_loss_first=float(np.mean(result.losses[:10])),
-                   train_loss_last=float(np.mean(result.losses[-10:])),
+                   train_loss_first=float(np.mean(result.losses[:LOSS_MEAN_STEPS])),
+                   train_loss_last=float(np.mean(result.losses[-LOSS_MEAN_STEPS:])),
                    steps_per_s=(result.step - result.resumed_from) / max(result.seconds, 1e-9), parameters=n_params)
     with ShardWriter(out, STAGE_NAME, to_jsonable(p), {str(d): d for d in dirs}) as writer:
         checkpoint: dict[str, Any] = {"state_dict": result.model.state_dict(), "config": asdict(config),

@@ -1,45 +1,30 @@
-"""The training loop of one tokenizer: Muon + AdamW with OneCycle, gradient clipping, EMA, bf16 on CUDA, DDP under
-`torchrun`, and a resumable checkpoint.
+"""The tokenizer's part of a training run: inputs resized to the preset (`fit_input`), the IMU augmentation, and
+the reconstruction loss; the loop itself (optimizers, EMA, bf16, DDP, resumable checkpoints) is
+`models.training.train`.
 
-Resuming: every `checkpoint_every` steps the whole state (model, EMA, optimizers, schedulers, step, the loss
-history) is saved atomically to `<resume_dir>/checkpoint.pt`, tagged with a key of everything that defines the
-run (config, data manifests, steps, seed, batch size). A new run with the same key continues from it; another key
-starts afresh. The data order is a function of (seed, epoch) and a resumed epoch skips the batches already done,
-so a killed and resumed run takes the same steps as an uninterrupted one (`StepSampler`).
-
-Precision: bf16 autocast when the preset asks for `bf16-mixed` and the device is CUDA with bf16 support; float32
-otherwise (on CPU bf16 autocast is slower than float32 and the tiny preset is float32 anyway).
 Augmentation: when the config asks for it (the tiny IMU preset), `augment.augment_imu` on each training batch,
 its draws seeded by (seed, step, rank).
-DDP: under `torchrun` (WORLD_SIZE > 1) each rank trains on its DistributedSampler share (nccl on CUDA, gloo on
-CPU); rank 0 saves the checkpoints.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
-import time
-from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
 import torch
-import torch.distributed as dist
-from torch import nn
+from torch import Tensor, nn
 from torch.nn.functional import interpolate
-from torch.utils.data import DataLoader, Sampler
 
 from models.losses import reconstruction_loss
-from models.optim import EMA, build_optimizers
 from models.presets import TokenizerConfig
-from pipeline.errors import OctoError
+from models.training import Run, TrainResult, rank
+from models.training import train as train_loop
 from stages.train_tokenizer.augment import augment_imu, step_generator
 from stages.windows.api import FrameDataset
 
-CHECKPOINT = "checkpoint.pt"
+__all__ = ["Run", "TrainResult", "fit_input", "train"]
 
 
 def fit_input(x: torch.Tensor, config: TokenizerConfig) -> torch.Tensor:
@@ -53,138 +38,17 @@ def fit_input(x: torch.Tensor, config: TokenizerConfig) -> torch.Tensor:
     return interpolate(x, size=config.input_hw, mode="area" if down else "bilinear", align_corners=None)
 
 
-@dataclass(frozen=True)
-class Run:
-    """What defines a training run (its resume key): config, steps, batch size, seed, data manifest hashes."""
-
-    config: TokenizerConfig
-    steps: int
-    batch_size: int
-    seed: int
-    data_hashes: dict[str, str]
-    checkpoint_every: int = field(default=100, compare=False)
-    num_workers: int = field(default=0, compare=False)
-
-    @property
-    def key(self) -> str:
-        doc = {"config": asdict(self.config), "steps": self.steps, "batch_size": self.batch_size,
-               "seed": self.seed, "data": self.data_hashes}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
-
-
-@dataclass
-class TrainResult:
-    """A finished (or stopped) run: the model with EMA weights copied in, the step reached, the per-step loss,
-    the wall time (s) of the steps taken here, the step it resumed from, and this process's DDP rank (0 alone)."""
-
-    model: nn.Module
-    step: int
-    losses: list[float]
-    seconds: float
-    resumed_from: int
-    rank: int = 0
-
-
-def _rank() -> int:
-    return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
-
-
-def init_distributed(device: torch.device) -> bool:
-    """Join the torchrun process group when WORLD_SIZE > 1 (True when distributed)."""
-    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
-        return dist.is_initialized()
-    dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
-    return True
-
-
-class StepSampler(Sampler[int]):
-    """An endless index stream: epoch e is the permutation seeded by (seed, e) (this rank's share under DDP),
-    cut to whole batches; it starts at batch `skip` of epoch `epoch0` (where a resumed run left off)."""
-
-    def __init__(self, n: int, batch: int, seed: int, epoch0: int, skip: int, rank: int = 0, world: int = 1) -> None:
-        self.n, self.batch, self.seed, self.epoch0, self.skip = n, batch, seed, epoch0, skip
-        self.rank, self.world = rank, world
-        self.per_epoch = (n // world) // batch
-
-    def __iter__(self) -> Iterator[int]:
-        epoch, start = self.epoch0, self.skip * self.batch
-        while True:
-            order = torch.randperm(self.n, generator=torch.Generator().manual_seed(self.seed * 1_000_003 + epoch))
-            share = order[self.rank::self.world].tolist()[: self.per_epoch * self.batch]
-            yield from share[start:]
-            epoch, start = epoch + 1, 0
-
-
-def _save(path: Path, state: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
 def train(model: nn.Module, data: FrameDataset, run: Run, device: torch.device, resume_dir: Path,
           until_step: int | None = None) -> TrainResult:
-    """Train `model` on `data` ((input, provenance) items) for `run.steps` steps (or up to `until_step`, leaving
-    the resume checkpoint as a killed run would); see the module docstring."""
-    config = run.config
-    distributed = init_distributed(device)
-    torch.manual_seed(run.seed)
-    model.to(device)
-    optimizers, schedulers = build_optimizers(model, config.lr, config.weight_decay, run.steps, config.pct_start)
-    ema = EMA(model, config.ema_decay)
-    step, losses, resumed_from = 0, [], 0
-    checkpoint = resume_dir / CHECKPOINT
-    if checkpoint.is_file():
-        state = torch.load(checkpoint, map_location=device, weights_only=False)
-        if state.get("key") == run.key:
-            model.load_state_dict(state["model"])
-            ema.load_state_dict(state["ema"])
-            for opt, s in zip(optimizers, state["optimizers"], strict=True):
-                opt.load_state_dict(s)
-            for sch, s in zip(schedulers, state["schedulers"], strict=True):
-                sch.load_state_dict(s)
-            step, losses, resumed_from = int(state["step"]), list(state["losses"]), int(state["step"])
-    net: nn.Module = nn.parallel.DistributedDataParallel(model) if distributed else model
-    bf16 = config.precision == "bf16-mixed" and device.type == "cuda" and torch.cuda.is_bf16_supported()
-    world = dist.get_world_size() if distributed else 1
-    if len(data) // world < run.batch_size:
-        raise OctoError(f"train_tokenizer: {len(data)} training items for {world} rank(s) at batch size "
-                        f"{run.batch_size}; lower batch_size or add sequences")
-    sampler = StepSampler(len(data), run.batch_size, run.seed, 0, 0, _rank(), world)
-    sampler.epoch0, sampler.skip = divmod(step, sampler.per_epoch)
-    loader = DataLoader(data, batch_size=run.batch_size, sampler=sampler, num_workers=run.num_workers,
-                        persistent_workers=run.num_workers > 0)
-    stop = run.steps if until_step is None else min(run.steps, until_step)
-    resume_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    net.train()
-    batches = iter(loader)
-    while step < stop:
-        x = fit_input(next(batches)[0].to(device), config)
+    """Train a tokenizer on `data` ((input, provenance) items) for `run.steps` steps (`models.training.train`)."""
+    config: TokenizerConfig = run.config
+
+    def step_loss(net: nn.Module, batch: Any, step: int, autocast: Callable[[], AbstractContextManager[Any]]) -> Tensor:
+        x = fit_input(batch[0].to(device), config)
         if config.augment:
-            x = augment_imu(x, step_generator(run.seed, step, _rank()))
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            x = augment_imu(x, step_generator(run.seed, step, rank()))
+        with autocast():
             pred = net(x)[0]
-        loss, _ = reconstruction_loss(config.modality, pred.float(), x)
-        for opt in optimizers:
-            opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        for opt in optimizers:
-            opt.step()
-        for sch in schedulers:
-            sch.step()
-        ema.update(model)
-        losses.append(float(loss.detach()))
-        step += 1
-        if _rank() == 0 and (step % run.checkpoint_every == 0 or step == stop):
-            _save(checkpoint, {"key": run.key, "step": step, "losses": losses, "model": model.state_dict(),
-                               "ema": ema.state_dict(), "optimizers": [o.state_dict() for o in optimizers],
-                               "schedulers": [s.state_dict() for s in schedulers]})
-    del batches
-    seconds = time.perf_counter() - t0
-    rank = _rank()
-    if distributed:
-        dist.destroy_process_group()
-    ema.copy_to(model)
-    model.eval()
-    return TrainResult(model, step, losses, seconds, resumed_from, rank)
+        return reconstruction_loss(config.modality, pred.float(), x)[0]
+
+    return train_loop(model, data, run, device, resume_dir, step_loss, until_step, label="train_tokenizer")

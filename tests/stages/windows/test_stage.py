@@ -150,13 +150,15 @@ def test_no_raw_sample_feeds_two_splits_and_held_out_windows_share_nothing(
                     .column("t_ns").to_numpy().astype(np.int64))
     splits = table["split"]
     used = [_raw_samples(table, imu_t, w) for w in range(len(splits))]
-    held_pairs = 0
+    checked = 0
     for a in range(len(splits)):
         for b in range(a + 1, len(splits)):
             if splits[a] == splits[b] == "train":
                 continue  # training windows may overlap (0.4 s stride)
-            held_pairs += splits[a] == splits[b]
+            checked += 1
             for sensor in used[a]:
                 shared = used[a][sensor] & used[b][sensor]
                 assert not shared, (a, splits[a], b, splits[b], sensor, sorted(shared)[:4])
-    assert held_pairs >= 1  # the sequence has at least two windows of one held-out split to compare
+    # every train/held-out pair and the held-out pairs (here one val and one test window: several windows of one
+    # held-out split are checked on hand-made time bases in test_plan.py)
+    assert checked >= 2 * splits.count("train")

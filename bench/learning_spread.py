@@ -1,0 +1,106 @@
+"""The spread behind every learning bound of the test suite, over seeds and torch thread counts.
+
+A bound on a trained model must hold on any CPU and at any thread count, so it is set from what this prints, not
+from one run. Two parts (each runs its configurations one after another in this process, threads set per run):
+
+- `overfit`: the overfit-one-batch runs of `tests/models` (RGB, events, LiDAR frame tokenizers and the IMU
+  tokenizer): the metric's last/first ratio and last over the best constant, per seed (model init and batch);
+- `tokenizers --data DIR --sequence NAME`: the tiny tokenizers trained as `tests/stages/train_tokenizer` trains
+  them (200 steps on DIR/NAME/windows): held-out loss over the mean frame, codebook perplexity, and the mean
+  training loss of the last 20 steps over the first 20, per training seed.
+
+    python bench/learning_spread.py overfit --seeds 0 1 2 3 4 --threads 1 2
+    python bench/learning_spread.py tokenizers --data /tmp/data --sequence seed11 --seeds 0 1 2 --threads 1 2
+
+Prints one row per (part, modality, seed, threads) and a min/max summary per (part, modality, column).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import tempfile
+from collections import defaultdict
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))  # the test helpers (tests/models/synthetic.py) are imported as `tests.*`
+
+from models.presets import build_tokenizer, preset  # noqa: E402
+from tests.models.synthetic import overfit, structured_batch  # noqa: E402
+
+# modality: (frame size or IMU shape, steps, metric) as in tests/models/test_frame_tokenizer.py / test_imu_tokenizer.py
+OVERFIT = {
+    "rgb": ((32, 32), 80, "l1"),
+    "events": ((48, 48), 80, "active_l1"),
+    "lidar": ((16, 64), 120, "l1"),
+    "imu": (None, 120, "l1"),
+}
+
+
+def overfit_row(modality: str, seed: int) -> dict[str, float]:
+    """One overfit-one-batch run: last/first of the metric and last over the best constant's L1."""
+    from tests.models.test_frame_tokenizer import _best_constant_l1
+
+    hw, steps, metric = OVERFIT[modality]
+    torch.manual_seed(seed)
+    cfg = preset(modality, "tiny")  # type: ignore[arg-type]
+    model = build_tokenizer(dataclasses.replace(cfg, input_hw=hw) if hw else cfg)
+    shape = (4, 6, 640) if modality == "imu" else (4, cfg.in_channels, *hw)  # type: ignore[misc]
+    x = structured_batch(modality, shape, torch.Generator().manual_seed(seed))  # type: ignore[arg-type]
+    weight = "chunk_encoder.0.weight" if modality == "imu" else "patch_embed.weight"
+    history = overfit(model, modality, x, steps, input_weight=weight)  # type: ignore[arg-type]
+    first, last = history[0][metric], history[-1][metric]
+    constant = float((x - x.median()).abs().mean()) if modality == "imu" else _best_constant_l1(modality, x)
+    return {"last/first": last / first, "last/constant": last / constant}
+
+
+def tokenizer_row(modality: str, seed: int, threads: int, data: Path, sequence: str) -> dict[str, float]:
+    """One tiny tokenizer training as the stage test runs it (200 steps), with training seed `seed`."""
+    from stages.train_tokenizer.params import TrainTokenizerParams
+    from stages.train_tokenizer.stage import run
+
+    params = replace(TrainTokenizerParams(), modality=modality, sequences=(sequence,), steps=200, num_workers=0,
+                     threads=threads, seed=seed, figure=False)  # type: ignore[arg-type]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "tokenizers" / modality
+        assert run(params, {"data": data}, out) == 0
+        m = torch.load(out / "model" / "tokenizer.pt", weights_only=False)["metrics"]
+    return {"loss/mean_frame": m["loss_over_mean_frame"], "perplexity": m["codebook"]["perplexity"],
+            "last20/first20": m["train_loss_last"] / m["train_loss_first"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("part", choices=["overfit", "tokenizers"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--modalities", nargs="+", default=list(OVERFIT))
+    ap.add_argument("--data", type=Path, help="tokenizers: the folder holding <sequence>/windows")
+    ap.add_argument("--sequence", default="seed11")
+    args = ap.parse_args()
+    if args.part == "tokenizers" and args.data is None:
+        ap.error("tokenizers needs --data DIR (holding <sequence>/windows)")
+    columns: dict[tuple[str, str], list[float]] = defaultdict(list)
+    print(f"| part | modality | seed | threads | values |\n|---|---|---|---|---|")
+    for modality in args.modalities:
+        for threads in args.threads:
+            for seed in args.seeds:
+                torch.set_num_threads(threads)
+                row = (overfit_row(modality, seed) if args.part == "overfit"
+                       else tokenizer_row(modality, seed, threads, args.data, args.sequence))
+                for k, v in row.items():
+                    columns[(modality, k)].append(v)
+                values = ", ".join(f"{k} {v:.3f}" for k, v in row.items())
+                print(f"| {args.part} | {modality} | {seed} | {threads} | {values} |", flush=True)
+    print(f"\n| part | modality | value | min | max | runs |\n|---|---|---|---|---|---|")
+    for (modality, k), vs in columns.items():
+        print(f"| {args.part} | {modality} | {k} | {min(vs):.3f} | {max(vs):.3f} | {len(vs)} |")
+
+
+if __name__ == "__main__":
+    main()
