@@ -86,6 +86,13 @@ class TrainResult:
     rank: int = 0
 
 
+def select_device(name: str, label: str) -> torch.device:
+    """`auto` (CUDA when torch sees one, else the CPU), `cpu` or `cuda` (an OctoError naming `label` without one)."""
+    if name == "cuda" and not torch.cuda.is_available():
+        raise OctoError(f"{label}: device cuda was asked for but torch sees no CUDA device; use auto or cpu")
+    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
+
+
 def rank() -> int:
     """This process's DDP rank (0 when not distributed)."""
     return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
