@@ -163,3 +163,40 @@ stages:
         - train_tokenizer
       outs:
         - data/tokenizers/${item}
+
+  tokens:
+    foreach: ${sequences}
+    do:
+      cmd: octo tokens data/${item} --params params.yaml
+      deps:
+        - data/${item}/windows
+        - data/tokenizers
+        - stages/tokens
+        - models
+        - stages/windows
+        - stages/train_tokenizer
+        - schemas
+        - pipeline
+      params:
+        - tokens
+      outs:
+        - data/${item}/tokens
+
+  train_mae:
+    foreach: ${train_mae.variants}
+    do:
+      cmd: octo train-mae data --variant ${item} --params params.yaml
+      deps:
+        - data/mini/windows
+        - data/mini/tokens
+        - stages/train_mae
+        - models
+        - stages/windows
+        - stages/tokens
+        - stages/train_tokenizer
+        - schemas
+        - pipeline
+      params:
+        - train_mae
+      outs:
+        - data/mae/${item}

@@ -99,3 +99,22 @@ train_tokenizer:
   steps: 300
   num_workers: 0
   checkpoint_every: 100
+
+# Token targets (stages/tokens/params.py: TokensParams): per sequence, the frozen tokenizers of data/tokenizers
+# applied to every window (FSQ values and code indices per token): the masked autoencoder's targets.
+tokens:
+  modalities: [rgb, events, lidar, imu]
+  threads: 0
+
+# MAE pretraining (stages/train_mae/params.py: TrainMaeParams; architectures in models/mae_presets.py): one model
+# per variant (late fusion, early fusion, RGB-only image and video MAEs) on the windows and token targets of
+# `sequences`; scored on `held_out_sequences` (split by sequence) or, with none, on the val/test windows of
+# `sequences` (the mini sequence alone: split by time). `tiny` trains on CPU; `paper` is the paper's table.
+train_mae:
+  variants: [late, early, rgb_image, rgb_video]
+  sequences: *sequences
+  held_out_sequences: []
+  preset: tiny
+  steps: 200
+  num_workers: 0
+  checkpoint_every: 100

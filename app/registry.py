@@ -15,13 +15,15 @@ from stages.ground_truth import STAGE as GROUND_TRUTH
 from stages.odometry import STAGE as ODOMETRY
 from stages.report import report_stage
 from stages.simulate import STAGE as SIMULATE
+from stages.tokens import STAGE as TOKENS
+from stages.train_mae import STAGE as TRAIN_MAE
 from stages.train_tokenizer import STAGE as TRAIN_TOKENIZER
 from stages.windows import STAGE as WINDOWS
 
 _PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC, ODOMETRY, GROUND_TRUTH, EVENTS, WINDOWS)
 REPORT = report_stage(tuple(dict.fromkeys(s.output for s in _PRODUCERS)))
 
-STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT, TRAIN_TOKENIZER)}
+STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT, TRAIN_TOKENIZER, TOKENS, TRAIN_MAE)}
 
 
 def per_sequence_stages() -> list[Stage]:

@@ -86,7 +86,7 @@ def main() -> None:
     if args.part == "tokenizers" and args.data is None:
         ap.error("tokenizers needs --data DIR (holding <sequence>/windows)")
     columns: dict[tuple[str, str], list[float]] = defaultdict(list)
-    print(f"| part | modality | seed | threads | values |\n|---|---|---|---|---|")
+    print("| part | modality | seed | threads | values |\n|---|---|---|---|---|")
     for modality in args.modalities:
         for threads in args.threads:
             for seed in args.seeds:
@@ -97,7 +97,7 @@ def main() -> None:
                     columns[(modality, k)].append(v)
                 values = ", ".join(f"{k} {v:.3f}" for k, v in row.items())
                 print(f"| {args.part} | {modality} | {seed} | {threads} | {values} |", flush=True)
-    print(f"\n| part | modality | value | min | max | runs |\n|---|---|---|---|---|---|")
+    print("\n| part | modality | value | min | max | runs |\n|---|---|---|---|---|---|")
     for (modality, k), vs in columns.items():
         print(f"| {args.part} | {modality} | {k} | {min(vs):.3f} | {max(vs):.3f} | {len(vs)} |")
 

@@ -184,3 +184,36 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if _needs_recording(item):
             item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="session")
+def tokenizers_seed11(windows_seed11_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The four tiny tokenizers briefly trained (20 steps each) on the seed-11 windows: `<dir>/<modality>`, the
+    inputs of the stages that apply frozen tokenizers (their quality is tests/stages/train_tokenizer's business)."""
+    from dataclasses import replace
+
+    from stages.train_tokenizer.params import TrainTokenizerParams
+    from stages.train_tokenizer.stage import run
+
+    root = tmp_path_factory.mktemp("tokenizers_seed11") / "tokenizers"
+    data = windows_seed11_run.parent.parent  # <data>/seed11/windows
+    for modality in ("rgb", "events", "lidar", "imu"):
+        params = replace(TrainTokenizerParams(), modality=modality, sequences=("seed11",), steps=20, num_workers=0,
+                         threads=1, figure=False)  # type: ignore[arg-type]
+        assert run(params, {"data": data}, root / modality) == 0
+    return root
+
+
+@pytest.fixture(scope="session")
+def tokens_seed11(windows_seed11_run: Path, tokenizers_seed11: Path) -> Path:
+    """The token targets of the seed-11 windows (from `tokenizers_seed11`, one thread), written beside them as
+    `<data>/seed11/tokens`: the data folder then holds what the MAE trains on."""
+    from dataclasses import replace
+
+    from stages.tokens.params import TokensParams
+    from stages.tokens.stage import run
+
+    out = windows_seed11_run.parent / "tokens"
+    assert run(replace(TokensParams(), threads=1), {"windows": windows_seed11_run, "tokenizers": tokenizers_seed11},
+               out) == 0
+    return out

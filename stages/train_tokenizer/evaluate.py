@@ -6,6 +6,9 @@ and parts), on the same frames:
 - `model`: the tokenizer's reconstruction (EMA weights) of every held-out frame;
 - `mean_frame`: the per-pixel mean of the training frames (LiDAR: mean log range over the valid returns of each
   pixel and the logit of its validity rate; IMU: the mean training window);
+- `zero_frame` (events only): no activity anywhere, the trivial answer to sparse filter-bank frames under the
+  balanced loss; it scores below the mean frame there, so the mean frame alone would pass a model that outputs
+  nothing (`loss_over_zero_frame`);
 - `previous_frame`: the same window's frame one slot (0.2 s) earlier, scored on the frames that have one, with
   the model scored again on exactly those (`model_on_previous`); IMU: each 40-sample chunk predicted by the one
   before it, scored on chunks 2..16 for both.
@@ -84,7 +87,7 @@ def evaluate(model: nn.Module, config: TokenizerConfig, held_out: FrameDataset, 
     """Held-out scores of the model and the baselines, codebook usage, and counts (module docstring)."""
     model.eval()
     mean = mean_frame(train, config).to(device)
-    scores = {k: _Mean() for k in ("model", "mean_frame", "previous_frame", "model_on_previous")}
+    scores = {k: _Mean() for k in ("model", "mean_frame", "zero_frame", "previous_frame", "model_on_previous")}
     indices: list[torch.Tensor] = []
     chunk = config.patch[1]
     for start in range(0, len(held_out), batch_size):
@@ -94,6 +97,8 @@ def evaluate(model: nn.Module, config: TokenizerConfig, held_out: FrameDataset, 
         indices.append(idx.reshape(-1).cpu())
         _score(scores["model"], config, pred, x)
         _score(scores["mean_frame"], config, mean.expand_as(x), x)
+        if config.modality == "events":
+            _score(scores["zero_frame"], config, torch.zeros_like(x), x)
         if config.modality == "imu":
             _score(scores["previous_frame"], config, x[..., :-chunk], x[..., chunk:])
             _score(scores["model_on_previous"], config, pred[..., chunk:], x[..., chunk:])
@@ -112,6 +117,8 @@ def evaluate(model: nn.Module, config: TokenizerConfig, held_out: FrameDataset, 
                   codebook_size=codebook)
     m, b = result["model"].get("loss"), result["mean_frame"].get("loss")
     result["loss_over_mean_frame"] = m / b if m is not None and b else None
+    z = result["zero_frame"].get("loss")
+    result["loss_over_zero_frame"] = m / z if m is not None and z else None
     mp, bp = result["model_on_previous"].get("loss"), result["previous_frame"].get("loss")
     result["loss_over_previous_frame"] = mp / bp if mp is not None and bp else None
     return result

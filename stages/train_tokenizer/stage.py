@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from models.presets import build_tokenizer, preset
+from models.training import select_device
 from pipeline.config import to_jsonable
 from pipeline.errors import OctoError
 from pipeline.shards import ShardWriter, input_hash
@@ -52,12 +53,6 @@ def windows_dirs(data: Path, sequences: tuple[str, ...]) -> list[Path]:
     return dirs
 
 
-def _device(name: str) -> torch.device:
-    if name == "cuda" and not torch.cuda.is_available():
-        raise OctoError("train_tokenizer: device cuda was asked for but torch sees no CUDA device; use auto or cpu")
-    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
-
-
 def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
     """Run the stage (see the module docstring). Returns 0."""
     p = params
@@ -77,7 +72,7 @@ def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
     steps = p.steps or config.epochs * max(1, len(train_data) // config.batch_size)
     hashes = {str(d): input_hash(d) for d in dirs}
     run_spec = Run(config, steps, config.batch_size, p.seed, hashes, p.checkpoint_every, p.num_workers)
-    device = _device(p.device)
+    device = select_device(p.device, "train_tokenizer")
     torch.manual_seed(p.seed)
     model = build_tokenizer(config)
     resume_dir = out.with_name(f".{out.name}.resume")
@@ -100,6 +95,7 @@ def run(params: TrainTokenizerParams, inputs: StageInputs, out: Path) -> int:
         writer.set_info("model", modality=p.modality, preset=p.preset, config=asdict(config), parameters=n_params)
         writer.qa["accuracy"] = {"held_out": {k: metrics[k] for k in ("model", "mean_frame", "previous_frame",
                                                                       "loss_over_mean_frame",
+                                                                      "loss_over_zero_frame",
                                                                       "loss_over_previous_frame", "codebook")}}
         if p.figure:
             rel = "reconstructions.png"

@@ -39,7 +39,7 @@ from pipeline.shards import ShardSet, open_shards
 from stages.windows.layout import ARRAYS, GEOMETRY_STREAM, SAMPLES_STREAM, STAGE_NAME, WINDOWS_TABLE, shard_dir
 
 __all__ = ["FRAME_ARRAY", "FrameDataset", "Modality", "WindowDataset", "geometry", "input_statistics", "model_input",
-           "open_windows", "windows_table"]
+           "open_windows", "shard_dir", "windows_table"]
 
 Windows = str | Path | ShardSet
 Modality = Literal["rgb", "events", "lidar", "imu"]

@@ -81,10 +81,16 @@ def test_a_sequence_added_through_params_yaml_is_in_the_dag_dvc_builds(tmp_path:
     for name in per_sequence:
         assert f"{name}@extra" in nodes, name
         assert (f"{name}@mini" in nodes) != replace_mini, name
-    modalities = yaml.safe_load(params_text)["train_tokenizer"]["modalities"]
-    for modality in modalities:
-        assert ("windows@extra", f"train_tokenizer@{modality}") in edges
-        assert (("windows@mini", f"train_tokenizer@{modality}") in edges) != replace_mini
+    doc = yaml.safe_load(params_text)
+    across = [s for s in STAGES.values() if s.across_field is not None]
+    assert {s.name for s in across} >= {"train_tokenizer", "train_mae"}
+    for stage in across:  # every stage over all sequences depends on each listed sequence's outputs it reads
+        for entry in doc[stage.name][stage.foreach]:
+            for source in stage.sources:
+                assert (f"{source}@extra", f"{stage.name}@{entry}") in edges, (stage.name, entry, source)
+                assert ((f"{source}@mini", f"{stage.name}@{entry}") in edges) != replace_mini
+    for modality in doc["train_tokenizer"]["modalities"]:  # and a shared input links the sequence to them all
+        assert (f"train_tokenizer@{modality}", "tokens@extra") in edges
     assert ("simulate@extra", "decode@extra") in edges and ("windows@extra", "report@extra") in edges
 
 
@@ -136,7 +142,7 @@ def test_expected_entries_name_the_stage_package() -> None:
     for stage in STAGES.values():
         want = expected_dvc_stage(stage, params_doc)
         assert f"stages/{stage.name}" in want["do"]["deps"]
-        per_item = "/${item}" if stage.foreach == "modalities" else ""
+        per_item = "/${item}" if stage.across_field is not None else ""
         assert want["do"]["outs"][0].endswith(f"/{stage.output}{per_item}")
 
 

@@ -121,7 +121,7 @@ def test_no_raw_sample_in_two_splits_and_held_out_windows_disjoint() -> None:
     """Footprints (scans, frames, readouts, the IMU samples interpolation reads) per window: windows of two
     splits never share one, held-out windows of one split neither; training windows do (0.4 s stride)."""
     inputs = _inputs()
-    plan, counts = plan_windows(inputs, RULES, _speed)
+    plan, _ = plan_windows(inputs, RULES, _speed)
     spans = []
     for w in range(len(plan)):
         t0 = int(plan.imu_t0_ns[w])
