@@ -118,3 +118,13 @@ train_mae:
   steps: 200
   num_workers: 0
   checkpoint_every: 100
+
+# Training sets (pipeline/training_sets.py): simulated multi-sequence projects beside the mini one, split by
+# sequence. `octo dvc-yaml` writes sets/<name>/{params.yaml,dvc.yaml} from this file; `cd sets/<name> && dvc repro`
+# builds one into sets/<name>/data (`make run` stays on mini). Sequence names: <set>_s<seed>.
+sets:
+  sim60:
+    preset: mini
+    duration_s: 60.0
+    seeds: [101, 102, 103, 104]
+    held_out_seeds: [105, 106]

@@ -30,9 +30,9 @@ from app.batch import run_batch
 from app.info import print_bag_info
 from app.registry import STAGES, per_sequence_stages
 from pipeline.config import read_yaml
-from pipeline.dvc_check import drift, render_dvc_yaml
 from pipeline.errors import ConfigError, OctoError
 from pipeline.stage_contract import Stage, cli_option
+from pipeline.training_sets import generated_files, stale_files
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -127,17 +127,16 @@ def _stage_command(stage: Stage) -> click.Command:
 
 
 def _refuse_a_stale_dag() -> None:
-    """Under `dvc repro` (DVC sets DVC_ROOT), stop before any work when the root's dvc.yaml no longer follows its
-    params.yaml: DVC would run the cross-sequence stages without the new sequences' inputs, or fail on removed
-    ones (`pipeline.dvc_check`)."""
+    """Under `dvc repro` (DVC sets DVC_ROOT), stop before any work when the project's generated DVC files (the root
+    dvc.yaml, each training set's params.yaml and dvc.yaml) no longer follow its params.yaml: DVC would run the
+    cross-sequence stages without the new sequences' inputs, or fail on removed ones (`pipeline.dvc_check`)."""
     root = os.environ.get("DVC_ROOT")
-    if not root or not (Path(root) / "dvc.yaml").is_file() or not (Path(root) / "params.yaml").is_file():
+    if not root or not (Path(root) / "params.yaml").is_file():
         return
-    problems = drift(STAGES.values(), Path(root) / "dvc.yaml", Path(root) / "params.yaml")
-    if problems:
-        raise ConfigError(f"{Path(root) / 'dvc.yaml'} does not follow {Path(root) / 'params.yaml'} "
-                          f"({problems[0]}{'; ...' if len(problems) > 1 else ''}): run `octo dvc-yaml` in {root}, "
-                          "then `dvc repro` again")
+    stale = stale_files(generated_files(STAGES.values(), Path(root), read_yaml(Path(root) / "params.yaml")))
+    if stale:
+        raise ConfigError(f"{', '.join(map(str, stale))}: not what {Path(root) / 'params.yaml'} and the stage "
+                          f"registry generate; run `octo dvc-yaml` in {root}, then `dvc repro` again")
 
 
 for _stage in STAGES.values():
@@ -145,24 +144,26 @@ for _stage in STAGES.values():
 
 
 @octo.command("dvc-yaml")
-@click.option("--params", "params_path", type=click.Path(path_type=Path), default=Path("params.yaml"),
-              show_default=True, help="params.yaml listing the sequences and each stage's parameters.")
-@click.option("--out", "dvc_path", type=click.Path(path_type=Path), default=Path("dvc.yaml"), show_default=True,
-              help="The dvc.yaml to write (or to check).")
-@click.option("--check", is_flag=True, help="Write nothing; list how the file differs and exit 1 when it does.")
-def dvc_yaml(params_path: Path, dvc_path: Path, check: bool) -> None:
-    """Write dvc.yaml from the stage registry and params.yaml (run it after changing the sequences)."""
-    text = render_dvc_yaml(STAGES.values(), read_yaml(params_path))
+@click.option("--root", "root", type=click.Path(path_type=Path), default=Path("."), show_default=True,
+              help="The project folder holding params.yaml (the files are written there and under sets/).")
+@click.option("--check", is_flag=True, help="Write nothing; list the files that differ and exit 1 when any does.")
+def dvc_yaml(root: Path, check: bool) -> None:
+    """Write dvc.yaml, and each training set's sets/<name>/{params,dvc}.yaml, from the stage registry and
+    params.yaml (run it after changing the sequences or the sets)."""
+    files = generated_files(STAGES.values(), root, read_yaml(root / "params.yaml"))
+    stale = stale_files(files)
     if check:
-        problems = drift(STAGES.values(), dvc_path, params_path) if dvc_path.is_file() else [f"{dvc_path}: missing"]
-        for line in problems:
-            click.echo(line)
-        sys.exit(1 if problems else 0)
-    problems = drift(STAGES.values(), dvc_path, params_path) if dvc_path.is_file() else ["new"]
-    tmp = dvc_path.with_name(f".{dvc_path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(dvc_path)
-    click.echo(f"octo dvc-yaml: wrote {dvc_path}" + ("" if problems else " (unchanged in meaning)"))
+        for path in stale:
+            click.echo(f"{path}: differs from what `octo dvc-yaml` writes")
+        sys.exit(1 if stale else 0)
+    for path in stale:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(files[path])
+        tmp.replace(path)
+        click.echo(f"octo dvc-yaml: wrote {path}")
+    if not stale:
+        click.echo(f"octo dvc-yaml: {len(files)} files up to date")
 
 
 @octo.command()

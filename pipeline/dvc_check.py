@@ -38,10 +38,12 @@ from pipeline.errors import ConfigError
 from pipeline.stage_contract import ACROSS, SEQUENCE_LISTS, Stage
 
 
-def expected_dvc_stage(stage: Stage, params_doc: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def expected_dvc_stage(stage: Stage, params_doc: Mapping[str, Any] | None = None,
+                       code_root: str = "") -> dict[str, Any]:
     """The dvc.yaml entry `stage` implies (see the module docstring); `params_doc` (params.yaml) is needed by
-    per-modality stages, whose dependencies list the sequences of their section."""
-    code = [f"stages/{stage.name}", *stage.code_deps, "schemas", "pipeline"]
+    per-modality stages, whose dependencies list the sequences of their section; `code_root` is the path from
+    the dvc.yaml's folder to the repository root ("" at the root, "../../" for a training set's)."""
+    code = [f"{code_root}{c}" for c in (f"stages/{stage.name}", *stage.code_deps, "schemas", "pipeline")]
     shared = [f"data/{s}" for s in stage.shared_sources]
     if stage.foreach in ACROSS:
         section = (params_doc or {}).get(stage.name) or {}
@@ -96,7 +98,7 @@ def _params_drift(stage: Stage, params_doc: Mapping[str, Any], params_path: Path
     return problems
 
 
-def drift(stages: Iterable[Stage], dvc_yaml: Path, params_yaml: Path) -> list[str]:
+def drift(stages: Iterable[Stage], dvc_yaml: Path, params_yaml: Path, code_root: str = "") -> list[str]:
     """Differences between the registry and dvc.yaml / params.yaml, one line each (empty when in sync)."""
     dvc_stages = read_yaml(dvc_yaml).get("stages") or {}
     params_doc = read_yaml(params_yaml)
@@ -106,7 +108,7 @@ def drift(stages: Iterable[Stage], dvc_yaml: Path, params_yaml: Path) -> list[st
         if stage.name not in dvc_stages:
             problems.append(f"{dvc_yaml}: no stage {stage.name!r} (the registry has it)")
             continue
-        want, have = expected_dvc_stage(stage, params_doc), dvc_stages[stage.name]
+        want, have = expected_dvc_stage(stage, params_doc, code_root), dvc_stages[stage.name]
         if have.get("foreach") != want["foreach"]:
             problems.append(f"{dvc_yaml}: {stage.name}.foreach is {have.get('foreach')!r}, want {want['foreach']!r}")
         body = have.get("do") or {}
@@ -135,7 +137,7 @@ class _IndentedLists(yaml.SafeDumper):
         super().increase_indent(flow, False)
 
 
-def render_dvc_yaml(stages: Iterable[Stage], params_doc: Mapping[str, Any]) -> str:
+def render_dvc_yaml(stages: Iterable[Stage], params_doc: Mapping[str, Any], code_root: str = "") -> str:
     """The text of dvc.yaml for `stages` (in order) and params.yaml's content `params_doc`: one block per
     stage, a blank line between them."""
     def dump(doc: Mapping[str, Any]) -> str:
@@ -143,6 +145,6 @@ def render_dvc_yaml(stages: Iterable[Stage], params_doc: Mapping[str, Any]) -> s
 
     blocks = [dump({"vars": ["params.yaml"]}), "stages:\n"]
     for stage in stages:
-        entry = dump({stage.name: expected_dvc_stage(stage, params_doc)})
+        entry = dump({stage.name: expected_dvc_stage(stage, params_doc, code_root)})
         blocks.append("".join(f"  {line}\n" for line in entry.splitlines()) + "\n")
     return DVC_YAML_HEADER + "\n" + "".join(blocks).rstrip("\n") + "\n"
