@@ -109,9 +109,11 @@ tokens:
 # MAE pretraining (stages/train_mae/params.py: TrainMaeParams; architectures in models/mae_presets.py): one model
 # per variant (late fusion, early fusion, RGB-only image and video MAEs) on the windows and token targets of
 # `sequences`; scored on `held_out_sequences` (split by sequence) or, with none, on the val/test windows of
-# `sequences` (the mini sequence alone: split by time). `tiny` trains on CPU; `paper` is the paper's table.
+# `sequences` (the mini sequence alone: split by time). `tiny` trains on CPU; `paper` is the paper's table. On mini
+# (`make run`) only the late-fusion model: mini's 11 training windows teach a model nothing a comparison could use
+# (the training sets below train all four).
 train_mae:
-  variants: [late, early, rgb_image, rgb_video]
+  variants: [late]
   sequences: *sequences
   held_out_sequences: []
   preset: tiny
@@ -128,3 +130,4 @@ sets:
     duration_s: 60.0
     seeds: [101, 102, 103, 104]
     held_out_seeds: [105, 106]
+    mae_variants: [late, early, rgb_image, rgb_video]

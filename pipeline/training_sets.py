@@ -9,6 +9,7 @@ by sequence into training and held-out ones, declared under `sets` in the root p
         duration_s: 60.0
         seeds: [101, 102, 103, 104]
         held_out_seeds: [105, 106]
+        mae_variants: [late, early, rgb_image, rgb_video]   # optional: train_mae.variants of the set
 
 `octo dvc-yaml` writes, besides the root dvc.yaml, one folder per set, `sets/<name>/`, with a `params.yaml` (the
 root's stage sections, with the set's `sequences`, `simulate` entries and the cross-sequence stages' sequence
@@ -50,6 +51,7 @@ class TrainingSet:
     duration_s: float
     seeds: tuple[int, ...]
     held_out_seeds: tuple[int, ...]
+    mae_variants: tuple[str, ...] | None = None  # None: the root's train_mae.variants
 
     def sequence(self, seed: int) -> str:
         """The sequence name of one seed."""
@@ -67,18 +69,19 @@ class TrainingSet:
 def _training_set(name: str, entry: Any, where: str) -> TrainingSet:
     if not isinstance(entry, Mapping):
         raise ConfigError(f"{where}: sets.{name} must be a mapping (preset, duration_s, seeds, held_out_seeds)")
-    unknown = sorted(set(entry) - {"preset", "duration_s", "seeds", "held_out_seeds"})
+    known = ("preset", "duration_s", "seeds", "held_out_seeds", "mae_variants")
+    unknown = sorted(set(entry) - set(known))
     if unknown:
-        raise ConfigError(f"{where}: sets.{name} has unknown keys {unknown}; known: preset, duration_s, seeds, "
-                          "held_out_seeds")
+        raise ConfigError(f"{where}: sets.{name} has unknown keys {unknown}; known: {', '.join(known)}")
     seeds, held = entry.get("seeds") or [], entry.get("held_out_seeds") or []
     if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in [*seeds, *held]):
         raise ConfigError(f"{where}: sets.{name} seeds and held_out_seeds must be lists of integers >= 0")
     if not seeds or not held or set(seeds) & set(held) or len(set(seeds)) < len(seeds):
         raise ConfigError(f"{where}: sets.{name} needs distinct training `seeds` and `held_out_seeds`, none in "
                           f"both (the split is by sequence); got {seeds} and {held}")
+    variants = entry.get("mae_variants")
     return TrainingSet(name, str(entry.get("preset", "mini")), float(entry.get("duration_s", 60.0)), tuple(seeds),
-                       tuple(held))
+                       tuple(held), None if variants is None else tuple(str(v) for v in variants))
 
 
 def training_sets(root_doc: Mapping[str, Any], where: str = "params.yaml") -> list[TrainingSet]:
@@ -101,6 +104,8 @@ def set_params(root_doc: Mapping[str, Any], tset: TrainingSet) -> dict[str, Any]
     if "train_mae" in doc:
         doc["train_mae"]["sequences"] = tset.train_sequences
         doc["train_mae"]["held_out_sequences"] = tset.held_out_sequences
+        if tset.mae_variants is not None:
+            doc["train_mae"]["variants"] = list(tset.mae_variants)
     return doc
 
 

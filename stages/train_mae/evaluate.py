@@ -6,12 +6,15 @@ Per modality, over the masked tokens of `draws` mask draws per window (the train
 - `median_code_l1`: the per-dimension median of the training targets, the L1-optimal constant (`over_median` =
   masked_l1 / median_code_l1; a model that learned nothing scores about 1);
 - `previous_l1`: copying the same tube's code from the previous time step (frames: tokens at t >= 1; IMU: the
-  previous chunk, chunks 1..), with the model scored on exactly those tokens (`model_on_previous_l1`);
+  previous chunk, chunks 1..), with the model scored on exactly those tokens (`model_on_previous_l1`; None for
+  a one-frame model, which has no previous step);
 - `visible_l1`: the model on the visible tokens.
 
 The cross-modal check (models with RGB and another frame modality): the masked-RGB L1 of one RGB mask per window
-(keep 20 % of the tubes) with events, LiDAR and IMU fully visible, against the same RGB mask with events and LiDAR
-fully masked (IMU visible); with the other sensors visible the model must do better.
+(keep 20 % of the tubes) with 20 % of the event and LiDAR tubes visible as well (a typical training draw: the keep
+fractions add up to 0.6), against the same RGB mask with events and LiDAR fully masked; the IMU keeps all its
+chunks in both. With the other sensors partly visible the model must do better. (Fully visible events and LiDAR
+would be a mask the Dirichlet policy never draws: the model's answer there says little.)
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ from models.presets import Modality
 from stages.train_mae.data import MaeWindows
 
 EVAL_SEED = 20_261_225
-CROSS_MODAL_RGB_KEEP = 0.2
+CROSS_MODAL_KEEP = 0.2  # share of each frame modality's tubes visible in the cross-modal check
 
 
 def median_codes(train: MaeWindows) -> dict[str, torch.Tensor]:
@@ -60,8 +63,13 @@ class _Sums:
         self.total[key] += float((per_token * select).sum())
         self.count[key] += float(select.sum())
 
-    def mean(self, key: str) -> float:
-        return self.total[key] / self.count[key] if self.count[key] else float("nan")
+    def mean(self, key: str) -> float | None:
+        """The mean L1 of `key`, None when no token was scored (e.g. no previous step in a one-frame model)."""
+        return self.total[key] / self.count[key] if self.count[key] else None
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    return a / b if a is not None and b else None
 
 
 def _l1(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -103,29 +111,32 @@ def evaluate(model: MaskedAutoencoder, held: MaeWindows, medians: dict[str, torc
         l1, median, prev = sums.mean(f"{m}/masked"), sums.mean(f"{m}/median"), sums.mean(f"{m}/previous")
         on_prev = sums.mean(f"{m}/model_on_previous")
         out[m] = {"masked_l1": l1, "visible_l1": sums.mean(f"{m}/visible"), "median_code_l1": median,
-                  "over_median": l1 / median, "previous_l1": prev, "model_on_previous_l1": on_prev,
-                  "over_previous": on_prev / prev, "masked_tokens": sums.count[f"{m}/masked"]}
+                  "over_median": _ratio(l1, median), "previous_l1": prev, "model_on_previous_l1": on_prev,
+                  "over_previous": _ratio(on_prev, prev), "masked_tokens": sums.count[f"{m}/masked"]}
     if check_cross:
         with_others, alone = cross.mean("with_others"), cross.mean("alone")
         out["cross_modal"] = {"rgb_masked_l1_others_visible": with_others, "rgb_masked_l1_others_masked": alone,
-                              "ratio": with_others / alone}
+                              "ratio": _ratio(with_others, alone)}
     return out
 
 
 def _cross_modal(model: MaskedAutoencoder, inputs: dict[str, torch.Tensor], targets: dict[str, torch.Tensor],
                  b: int, generator: torch.Generator, device: torch.device, sums: _Sums) -> None:
-    """Accumulate the masked-RGB L1 of one RGB mask with the other sensors visible and with events/LiDAR masked."""
-    rgb = next(s for s in model.specs if s.name == "rgb")
-    keep = torch.full((b,), CROSS_MODAL_RGB_KEEP)
-    rgb_visible = random_visible(kept_counts(keep, rgb.tubes), rgb.tubes, generator)
+    """Accumulate the masked-RGB L1 of one RGB mask with the other sensors partly visible and with events/LiDAR
+    masked (module docstring)."""
+    keep = torch.full((b,), CROSS_MODAL_KEEP)
+    partly = {s.name: random_visible(kept_counts(keep, s.tubes), s.tubes, generator) for s in model.specs
+              if not s.is_sequence}
     for key, others_visible in (("with_others", True), ("alone", False)):
         visible: dict[Modality, torch.Tensor] = {}
         for s in model.specs:
-            if s.name == "rgb":
-                visible[s.name] = rgb_visible
+            if s.is_sequence:
+                visible[s.name] = torch.ones((b, s.tubes), dtype=torch.bool)
+            elif s.name == "rgb" or others_visible:
+                visible[s.name] = partly[s.name]
             else:
-                shown = others_visible or s.is_sequence  # the IMU stays visible in both
-                visible[s.name] = torch.full((b, s.tubes), shown, dtype=torch.bool)
+                visible[s.name] = torch.zeros((b, s.tubes), dtype=torch.bool)
         masks: Masks = {m: mask.to(device) for m, mask in masks_from_visible(visible).items()}
+        rgb = next(s for s in model.specs if s.name == "rgb")
         err = _l1(model(inputs, masks)["rgb"], targets["rgb"])
         sums.add(key, err, 1.0 - masks["rgb"].visible_tokens(rgb.steps).float())

@@ -49,6 +49,7 @@ def test_a_short_run_writes_a_checkpoint_that_reloads_to_its_scores(tokens_seed1
         scores = m[spec.name]
         assert scores["masked_tokens"] > 0 and 0 < scores["median_code_l1"] < 2, (spec.name, scores)
         assert all(v == v for v in scores.values()), scores  # no NaN
+        assert (scores["previous_l1"] is None) == (spec.frames == 1), scores  # one frame: no previous step
     assert ("cross_modal" in m) == (variant in ("late", "early"))
     assert json.loads((out / "metrics" / "metrics.json").read_text())["steps"] == 12
     assert not (tmp_path / "mae" / f".{variant}.resume").exists()
