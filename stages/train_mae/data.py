@@ -67,25 +67,36 @@ class MaeWindows(Dataset[Item]):
         r = self.windows.rows[w]
         return {"sequence": r["sequence"], "window": r["window"], "split": r["split"], "slot": slot}
 
+    def targets(self, i: int) -> dict[Modality, torch.Tensor]:
+        """Item i's targets only (no input is read): {modality: (N_m, 5) float32}."""
+        w, slot = self.items[i]
+        row = self.windows.rows[w]
+        out: dict[Modality, torch.Tensor] = {}
+        for spec in self.specs:
+            codes = self.tokens[row["output"]].get(spec.name, "codes", row["shard"], row["index"])
+            if slot is not None and not spec.is_sequence:
+                codes = codes[slot:slot + 1]
+            out[spec.name] = torch.from_numpy(np.ascontiguousarray(codes.reshape(-1, codes.shape[-1])))
+        return out
+
     def __getitem__(self, i: int) -> Item:
         w, slot = self.items[i]
         row = self.windows.rows[w]
         stored = self.windows[w]
         inputs: dict[Modality, torch.Tensor] = {}
-        targets: dict[Modality, torch.Tensor] = {}
         for spec in self.specs:
             m = spec.name
             array = stored[FRAME_ARRAY[m]].numpy()
-            codes = self.tokens[row["output"]].get(m, "codes", row["shard"], row["index"])
             if spec.is_sequence:
                 inputs[m] = model_input(m, array, self.stats[m])
             else:
                 frames = array if slot is None else array[slot:slot + 1]
-                codes = codes if slot is None else codes[slot:slot + 1]
                 x = torch.stack([model_input(m, f, self.stats[m]) for f in frames])  # type: ignore[arg-type]
                 inputs[m] = fit_input(x, self.configs[m])
-            if codes.shape[0] * (1 if spec.is_sequence else codes.shape[1]) != spec.tokens:
-                raise OctoError(f"tokens of {row['sequence']} {m}: {codes.shape} do not fit the MAE's {spec.tokens} "
-                                "tokens a window; the tokenizers' preset must be the MAE's (rerun `octo tokens`)")
-            targets[m] = torch.from_numpy(np.ascontiguousarray(codes.reshape(-1, codes.shape[-1])))
+        targets = self.targets(i)
+        for spec in self.specs:
+            if targets[spec.name].shape[0] != spec.tokens:
+                raise OctoError(f"tokens of {row['sequence']} {spec.name}: {tuple(targets[spec.name].shape)} do not "
+                                f"fit the MAE's {spec.tokens} tokens a window; the tokenizers' preset must be the "
+                                "MAE's (rerun `octo tokens`)")
         return {"inputs": inputs, "targets": targets}

@@ -39,7 +39,7 @@ def median_codes(train: MaeWindows) -> dict[str, torch.Tensor]:
     """{modality: (5,) per-dimension median of every training target token}."""
     per: dict[str, list[torch.Tensor]] = defaultdict(list)
     for i in range(len(train)):
-        for m, t in train[i]["targets"].items():
+        for m, t in train.targets(i).items():
             per[m].append(t)
     return {m: torch.cat(ts).median(dim=0).values for m, ts in per.items()}
 
