@@ -1,10 +1,11 @@
 """ONNX export of the late-fusion streaming step (`models.streaming.StreamingCore`), the cache as explicit tensors.
 
 An edge runtime (onnxruntime, TensorRT on a Jetson) keeps no Python state, so the exported graph is the pure
-function (newest frames, the step's IMU samples, cache) -> (representation, next cache):
+function (newest frames, the window's IMU input, cache) -> (representation, next cache):
 * inputs, in this order: `frame_<m>` (B, C, H, W) per frame modality (table order: rgb, events, lidar), `imu`
-  (B, 6, 80) when the model has an IMU, then `cache_<m>` per modality: (B, T - 1, tubes, dim) spatial features of the
-  previous steps for frames, (B, n - n / T, dim) IMU front-end tokens, oldest first;
+  (B, 6, n * chunk) the window's IMU input when the model has an IMU (it is not cached: `models.streaming`, IMU
+  rule), then `cache_<m>` per frame modality: (B, T - 1, tubes, dim) spatial features of the previous steps, oldest
+  first;
 * outputs: `tokens` (B, N_window, dim) (after the final RMSNorm, window order as every tube is visible), `layer_<i>`
   (B, N_window, dim) each cross-modal block's output (the last is `pre_norm`; DPT probes read them), then
   `next_cache_<m>`, the inputs' cache shapes: feed them back as `cache_<m>` next step.
@@ -59,7 +60,7 @@ class StreamingStepModule(nn.Module):
         self.core = model if isinstance(model, StreamingCore) else StreamingCore(model)
         self.frame_names = [s.name for s in self.core.specs if not s.is_sequence]
         self.has_imu = any(s.is_sequence for s in self.core.specs)
-        self.names = [s.name for s in self.core.specs]
+        self.names = list(self.frame_names)  # the cached modalities
 
     @property
     def input_names(self) -> list[str]:
@@ -72,7 +73,7 @@ class StreamingStepModule(nn.Module):
         return ["tokens", *(f"layer_{i}" for i in range(depth)), *(f"next_cache_{m}" for m in self.names)]
 
     def example_inputs(self, batch: int = 1, generator: torch.Generator | None = None) -> tuple[Tensor, ...]:
-        """Random frames and IMU samples, zero cache, on the core's device."""
+        """Random frames and window IMU input, zero cache, on the core's device."""
         device = self.core.encoder.rope_cos.device
         frames, imu = step_inputs(self.core.specs, batch, device, generator)
         cache = self.core.empty_cache(batch, device)

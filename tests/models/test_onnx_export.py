@@ -35,7 +35,7 @@ def test_streaming_step_matches_torch(exporter: str, tmp_path: Path) -> None:
     g = torch.Generator().manual_seed(1)
     seq = [step_inputs(model.specs, 1, generator=g) for _ in range(10)]
     stream = StreamingEncoder(model)
-    names = [s.name for s in model.specs]
+    names = [s.name for s in model.specs if not s.is_sequence]
     depth = len(model.encoder.cross.blocks)
     with torch.inference_mode():
         for frames, imu in seq[:7]:

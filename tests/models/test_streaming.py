@@ -1,7 +1,8 @@
 """Streaming inference (`models.streaming`) on the tiny preset: the cached late-fusion step equals the full forward
 on the same window (one window, and every sliding window of a longer sequence), through the stateful API and the
-explicit-cache core; the IMU step rule; the recompute wrapper for early fusion; and the exact meta-device FLOP
-relation of a step, S = F - (T - 1) / T * (front-ends + spatial), with late/early < 1 at paper size."""
+explicit-cache core; the IMU rule (the window's own input every step, not cached); the recompute wrapper for early
+fusion; and the exact meta-device FLOP relation of a step, S = F - (T - 1) / T * (frame front-ends + spatial), with
+late/early < 1 at paper size."""
 
 import pytest
 import torch
@@ -16,8 +17,6 @@ from models.streaming import (
     RecomputeEncoder,
     StreamingCore,
     StreamingEncoder,
-    chunks_per_step,
-    samples_per_step,
     stage_flops,
     step_inputs,
     streaming_encoder,
@@ -38,12 +37,12 @@ def _sequence(specs: tuple[ModalitySpec, ...], steps: int, batch: int = 2, seed:
 
 
 def _window_inputs(specs: tuple[ModalitySpec, ...], seq: list, last: int) -> dict:
-    """Full-forward inputs of the window ending at step `last`: frames stacked, the IMU samples concatenated."""
+    """Full-forward inputs of the window ending at step `last`: frames stacked, the last step's window IMU input."""
     t = specs[0].frames
     steps = seq[last - t + 1:last + 1]
     inputs = {s.name: torch.stack([f[s.name] for f, _ in steps], dim=1) for s in specs if not s.is_sequence}
     if any(s.is_sequence for s in specs):
-        inputs["imu"] = torch.cat([imu for _, imu in steps], dim=2)
+        inputs["imu"] = steps[-1][1]
     return inputs
 
 
@@ -117,7 +116,7 @@ def test_cache_shapes_and_reset() -> None:
         assert cache is not None
         dim = model.config.encoder.dim
         assert {m: tuple(c.shape) for m, c in cache.items()} == {
-            "rgb": (1, 7, 16, dim), "events": (1, 7, 16, dim), "lidar": (1, 7, 128, dim), "imu": (1, 14, dim)}
+            "rgb": (1, 7, 16, dim), "events": (1, 7, 16, dim), "lidar": (1, 7, 128, dim)}
         assert stream.step(*seq[7]) is not None
         stream.reset()
         assert stream.cache() is None and stream.steps_buffered == 0
@@ -126,21 +125,24 @@ def test_cache_shapes_and_reset() -> None:
             stream.step(*_sequence(model.specs, 1, batch=2)[0])
 
 
-def test_imu_step_rule() -> None:
-    """2 chunks (80 samples) a step; chunk pair j sits on frame j's time; the front-end is per chunk (cacheable)."""
+def test_imu_is_the_window_input() -> None:
+    """The IMU enters each step as the window's own input (B, 6, 640): its per-window mean removal
+    (`stages.windows.api.model_input`) makes every chunk depend on the whole window, so it is not cached. A step that
+    returns an output needs it; earlier steps may omit it; another window's IMU changes the output."""
     model = _model()
     imu = next(s for s in model.specs if s.is_sequence)
-    assert (chunks_per_step(imu), samples_per_step(imu)) == (2, 80)
-    t = imu.positions()[:, 0]
-    assert torch.equal(t.view(8, 2).mean(dim=1), torch.arange(8, dtype=torch.float32))
-    samples = torch.randn(2, 6, 640)
-    core = StreamingCore(model)
+    seq = _sequence(model.specs, 8, batch=1)
+    assert all(tuple(i.shape) == (1, *imu.input_shape) == (1, 6, 640) for _, i in seq)
+    stream = StreamingEncoder(model)
     with torch.inference_mode():
-        whole = model.encoder.front_ends["imu"](samples)[:, 0]  # (B, 16, dim)
-        per_step = torch.cat([core.embed_chunks(imu, samples[..., 80 * j:80 * (j + 1)]) for j in range(8)], dim=1)
-    torch.testing.assert_close(per_step, whole, atol=1e-6, rtol=0)
-    with pytest.raises(ValueError, match="imu"):
-        core.embed_chunks(imu, samples[..., :40])
+        for frames, _ in seq[:7]:
+            assert stream.step(frames, None) is None
+        with pytest.raises(ValueError, match="window's IMU input"):
+            StreamingCore(model)(seq[7][0], seq[7][1][..., :80], stream.cache())  # type: ignore[arg-type]
+        out = stream.step(*seq[7])
+        assert out is not None
+        other = StreamingCore(model)(seq[7][0], seq[0][1], stream.cache())  # type: ignore[arg-type]
+    assert not torch.allclose(out.tokens, other[0].tokens, atol=1e-3)
 
 
 def test_recompute_encoder_and_factory() -> None:
@@ -167,8 +169,9 @@ def _exact_relation(model: MaskedAutoencoder | FusionEncoder) -> tuple[dict[str,
     stages = stage_flops(model)
     step = streaming_step_flops(model)
     t = model.specs[0].frames
-    cached = stages["front_ends"] + stages["spatial"]
-    # S = F - (T - 1) / T * (front-ends + spatial), in integers
+    cached = stages["cacheable"]
+    assert cached < stages["front_ends"] + stages["spatial"]  # the IMU front-end runs every step
+    # S = F - (T - 1) / T * (frame front-ends + spatial), in integers
     assert t * step == t * stages["total"] - (t - 1) * cached
     assert stages["total"] == sum(stages[k] for k in ("front_ends", "spatial", "temporal", "cross"))
     return stages, step
@@ -193,6 +196,6 @@ def test_step_flops_paper_size_meta() -> None:
     late, step = _exact_relation(encoders["late"])
     early = encoder_flops(encoders["early"])
     assert late["total"] / early < 1
-    share = (late["front_ends"] + late["spatial"]) / late["total"]
+    share = late["cacheable"] / late["total"]
     assert step / late["total"] == pytest.approx(1 - 7 / 8 * share, rel=1e-12)
     assert 0.75 < step / late["total"] < 0.85
