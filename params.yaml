@@ -121,6 +121,14 @@ train_mae:
   num_workers: 0
   checkpoint_every: 100
 
+# Streaming embeddings (stages/embed/params.py: EmbedParams): every sequence streamed step by step (0.2 s) through
+# the late-fusion MAE (data/mae/late, so `late` must stay in train_mae.variants; `octo embed --checkpoint` takes
+# any other train_mae output), its per-step representation and latency in data/<sequence>/embeddings.
+embed:
+  steps_per_shard: 256
+  threads: 0
+  device: auto
+
 # Training sets (pipeline/training_sets.py): simulated multi-sequence projects beside the mini one, split by
 # sequence. `octo dvc-yaml` writes sets/<name>/{params.yaml,dvc.yaml} from this file; `cd sets/<name> && dvc repro`
 # builds one into sets/<name>/data (`make run` stays on mini). Sequence names: <set>_s<seed>.

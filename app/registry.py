@@ -10,6 +10,7 @@ from __future__ import annotations
 from pipeline.stage_contract import Stage
 from stages.clock_sync import STAGE as CLOCK_SYNC
 from stages.decode import STAGE as DECODE
+from stages.embed import STAGE as EMBED
 from stages.events import STAGE as EVENTS
 from stages.ground_truth import STAGE as GROUND_TRUTH
 from stages.odometry import STAGE as ODOMETRY
@@ -23,7 +24,7 @@ from stages.windows import STAGE as WINDOWS
 _PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC, ODOMETRY, GROUND_TRUTH, EVENTS, WINDOWS)
 REPORT = report_stage(tuple(dict.fromkeys(s.output for s in _PRODUCERS)))
 
-STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT, TRAIN_TOKENIZER, TOKENS, TRAIN_MAE)}
+STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT, TRAIN_TOKENIZER, TOKENS, TRAIN_MAE, EMBED)}
 
 
 def per_sequence_stages() -> list[Stage]:

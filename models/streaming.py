@@ -83,6 +83,7 @@ class StreamingCore(nn.Module):
         self.encoder = _as_encoder(model)
         self.specs = self.encoder.specs
         self.frame_specs = tuple(s for s in self.specs if not s.is_sequence)
+        self.has_imu = len(self.frame_specs) < len(self.specs)
         self.frames = self.specs[0].frames
         self.dim = self.encoder.config.dim
 
@@ -171,8 +172,9 @@ class StreamingEncoder(nn.Module):
     """Late-fusion streaming: per frame modality, the spatial features of the last T - 1 steps cached.
 
     `reset()` empties the cache; `step(frames, imu)` takes {frame modality: (B, C, H, W)} and the window's IMU input
-    (B, 6, n * chunk) (module docstring; read only on steps that return an output, so it may be None before) and
-    returns the EncoderOutput of the last T steps, or None while fewer than T steps have been seen since the reset.
+    (B, 6, n * chunk) (module docstring) and returns the EncoderOutput of the last T steps, or None while fewer than
+    T steps have been seen since the reset, or when a model with an IMU is given none (the frames are still cached:
+    a window whose IMU has a gap is skipped without restarting the stream).
     `cache()` gives the explicit cache (None before T - 1 steps). Works for any `FusionEncoder`; with no spatial
     stage (early fusion) it caches only the front-ends.
     """
@@ -204,7 +206,7 @@ class StreamingEncoder(nn.Module):
         if self._history and next(iter(self._history[0].values())).shape[0] != next(iter(new.values())).shape[0]:
             raise ValueError("the batch size changed between steps: call reset() first")
         out = None
-        if len(self._history) == self.core.frames - 1:
+        if len(self._history) == self.core.frames - 1 and (imu is not None or not self.core.has_imu):
             cache = self.cache()
             if cache is None:  # T = 1: the window is the new step alone
                 window = {name: f[:, None] for name, f in new.items()}
@@ -218,7 +220,7 @@ class StreamingEncoder(nn.Module):
 class RecomputeEncoder(nn.Module):
     """The same `reset` / `step` API without a cache: buffers the frames of the last T steps and runs the full
     forward over them (with the window's IMU input) every step (early fusion and the flat RGB models, or late fusion
-    without the cache)."""
+    without the cache); None as `StreamingEncoder.step` gives it."""
 
     def __init__(self, model: MaskedAutoencoder | FusionEncoder) -> None:
         super().__init__()
@@ -238,8 +240,8 @@ class RecomputeEncoder(nn.Module):
 
     def window_inputs(self, imu: Tensor | None) -> dict[Modality, Tensor] | None:
         """The buffered frames (B, T, C, H, W) per frame modality and the window's IMU input, as full-forward inputs;
-        None while fewer than T steps are buffered."""
-        if len(self._history) < self.frames:
+        None while fewer than T steps are buffered, or without the IMU input of a model that has an IMU."""
+        if len(self._history) < self.frames or (imu is None and any(s.is_sequence for s in self.specs)):
             return None
         inputs: dict[Modality, Tensor] = {}
         for spec in self.specs:

@@ -12,7 +12,8 @@ dependencies, params and outputs are the ones the declaration implies:
   `${<name>.variants}`): `octo <command> data --modality ${item} --params params.yaml` (`--variant`), deps
   `data/<sequence>/<source>` for each sequence of the section's `sequences` and `held_out_sequences` (listed: DVC
   cannot loop inside a stage) plus the code, params `[<name>]`, outs `[data/<output>/${item}]`;
-- a `shared` input of a per-sequence stage is the dependency `data/<source>` (the same for every sequence).
+- a `shared` input of a per-sequence stage is the dependency `data/<source>[/<subpath>]` (the same for every
+  sequence).
 
 dvc.yaml may hold no stage the registry does not know, and params.yaml must hold every stage's section in a
 form its params dataclass accepts. `drift(...)` returns one line per difference (empty: in sync).
@@ -44,7 +45,8 @@ def expected_dvc_stage(stage: Stage, params_doc: Mapping[str, Any] | None = None
     per-modality stages, whose dependencies list the sequences of their section; `code_root` is the path from
     the dvc.yaml's folder to the repository root ("" at the root, "../../" for a training set's)."""
     code = [f"{code_root}{c}" for c in (f"stages/{stage.name}", *stage.code_deps, "schemas", "pipeline")]
-    shared = [f"data/{s}" for s in stage.shared_sources]
+    shared = list(dict.fromkeys(f"data/{i.source}/{i.subpath}".rstrip("/") for i in stage.inputs
+                                if i.shared and i.source is not None))
     if stage.foreach in ACROSS:
         section = (params_doc or {}).get(stage.name) or {}
         sequences = list(dict.fromkeys(q for key in SEQUENCE_LISTS for q in (section.get(key) or [])))

@@ -217,3 +217,20 @@ def tokens_seed11(windows_seed11_run: Path, tokenizers_seed11: Path) -> Path:
     assert run(replace(TokensParams(), threads=1), {"windows": windows_seed11_run, "tokenizers": tokenizers_seed11},
                out) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def mae_seed11(tokens_seed11: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny late-fusion MAE briefly trained (12 steps, one thread) on the seed-11 windows and tokens: the input
+    of the stages that apply a trained encoder (what it learns is tests/stages/train_mae's business)."""
+    from dataclasses import replace
+
+    from stages.train_mae.params import TrainMaeParams
+    from stages.train_mae.stage import run
+
+    data = tokens_seed11.parent.parent
+    out = tmp_path_factory.mktemp("mae_seed11") / "mae" / "late"
+    params = replace(TrainMaeParams(), variant="late", sequences=("seed11",), steps=12, batch_size=4, threads=1,
+                     eval_masks=1)
+    assert run(params, {"data": data, "tokens": data}, out) == 0
+    return out

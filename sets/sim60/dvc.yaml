@@ -213,3 +213,31 @@ stages:
         - train_mae
       outs:
         - data/mae/${item}
+
+  embed:
+    foreach: ${sequences}
+    do:
+      cmd: octo embed data/${item} --params params.yaml
+      deps:
+        - data/${item}/windows
+        - data/${item}/odometry
+        - data/${item}/synced
+        - data/${item}/decoded
+        - data/${item}/events
+        - data/${item}/raw
+        - data/mae/late
+        - ../../stages/embed
+        - ../../models
+        - ../../stages/windows
+        - ../../stages/train_mae
+        - ../../stages/train_tokenizer
+        - ../../stages/odometry
+        - ../../stages/clock_sync
+        - ../../stages/decode
+        - ../../stages/events
+        - ../../schemas
+        - ../../pipeline
+      params:
+        - embed
+      outs:
+        - data/${item}/embeddings

@@ -146,3 +146,7 @@ train_mae:
   steps: 200
   num_workers: 0
   checkpoint_every: 100
+embed:
+  steps_per_shard: 256
+  threads: 0
+  device: auto

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import pyarrow as pa
@@ -36,10 +36,15 @@ from torch.utils.data import Dataset
 
 from pipeline.errors import OctoError
 from pipeline.shards import ShardSet, open_shards
+from pipeline.stage_contract import StageInputs
 from stages.windows.layout import ARRAYS, GEOMETRY_STREAM, SAMPLES_STREAM, STAGE_NAME, WINDOWS_TABLE, shard_dir
+from stages.windows.params import WindowsParams
 
-__all__ = ["FRAME_ARRAY", "FrameDataset", "Modality", "WindowDataset", "geometry", "input_statistics", "model_input",
-           "open_windows", "shard_dir", "windows_table"]
+if TYPE_CHECKING:
+    from stages.windows.steps import StepReader
+
+__all__ = ["FRAME_ARRAY", "FrameDataset", "Modality", "WindowDataset", "WindowsParams", "geometry", "input_statistics",
+           "model_input", "open_windows", "shard_dir", "step_reader", "windows_table"]
 
 Windows = str | Path | ShardSet
 Modality = Literal["rgb", "events", "lidar", "imu"]
@@ -54,6 +59,14 @@ def open_windows(windows: Windows) -> ShardSet:
 def windows_table(windows: Windows) -> pa.Table:
     """One row per window (`layout.WINDOWS_SCHEMA`), in time order."""
     return open_windows(windows).read_table(WINDOWS_TABLE)
+
+
+def step_reader(params: WindowsParams, inputs: StageInputs) -> StepReader:
+    """A sequence's stage outputs as a stream of 0.2 s steps under windows params `params` (`stages.windows.steps`;
+    inputs as the windows stage's, ground_truth not needed). Imported on call: it opens the video and the scans."""
+    from stages.windows.steps import StepReader
+
+    return StepReader(params, inputs)
 
 
 def geometry(windows: Windows) -> dict[str, np.ndarray]:

@@ -121,7 +121,8 @@ def imu_sample_range(imu_t_ns: np.ndarray, t0_ns: int, t_last_ns: int) -> tuple[
             int(np.searchsorted(imu_t_ns, t_last_ns, side="left")))
 
 
-def _imu_gap_ok(imu_t_ns: np.ndarray, lo: int, hi: int, max_gap_ns: int) -> bool:
+def imu_covered(imu_t_ns: np.ndarray, lo: int, hi: int, max_gap_ns: int) -> bool:
+    """Whether raw IMU samples lo..hi (`imu_sample_range`) exist and lie at most max_gap_ns apart."""
     if lo < 0 or hi >= imu_t_ns.size:
         return False
     return bool(np.max(np.diff(imu_t_ns[lo:hi + 1])) <= max_gap_ns)
@@ -174,7 +175,7 @@ def plan_windows(inputs: PlanInputs, rules: PlanRules,
             reason = "no_event_frame"
         elif slot_t[0] < inputs.trajectory_span_ns[0] or slot_t[-1] > inputs.trajectory_span_ns[1]:
             reason = "outside_trajectory"
-        elif not _imu_gap_ok(inputs.imu_t_ns, imu_lo, imu_hi, rules.imu_max_gap_ns):
+        elif not imu_covered(inputs.imu_t_ns, imu_lo, imu_hi, rules.imu_max_gap_ns):
             reason = "imu_gap"
         elif _split_of(t_last, inputs, rules) != split or any(
                 _shares_samples(lo, reach[other]) for other in reach if other != split):

@@ -109,8 +109,7 @@ class WindowSources:
     """Everything opened from the inputs, and how one frame of each sensor becomes a model input."""
 
     def __init__(self, p: WindowsParams, inputs: StageInputs) -> None:
-        missing = [k for k in ("odometry", "synced", "decoded", "events", "ground_truth", "rig")
-                   if inputs.get(k) is None]
+        missing = [k for k in ("odometry", "synced", "decoded", "events", "rig") if inputs.get(k) is None]
         if missing:
             raise ConfigError(f"octo windows: missing inputs {missing}")
         self.p = p
@@ -141,8 +140,10 @@ class WindowSources:
                             f"window's {p.frames}; rerun odometry (write_scans: true) on a longer recording")
         self.imu_t_ns, self.imu_body = self._imu(synced, tables)
         self.steer_t_ns, self.steer_deg = self._steering(synced, tables)
-        labelled = gt_api.frames_table(self.paths["ground_truth"], self.sensors.rgb).column("frame").to_numpy()
-        self.gt_frames = set(labelled.astype(np.int64).tolist())
+        self.gt_frames: set[int] = set()  # labelled RGB frames; none without a ground_truth input (`stages.embed`)
+        if "ground_truth" in self.paths:
+            labelled = gt_api.frames_table(self.paths["ground_truth"], self.sensors.rgb).column("frame").to_numpy()
+            self.gt_frames = set(labelled.astype(np.int64).tolist())
         body_T_lidar = _body_T(self.rig, self.sensors.lidar)
         self.lidar_origin_body_m = body_T_lidar[:3, 3]
         self.square_rgb = SquareSampler.for_grid(self.rgb_cam.height, self.rgb_cam.width, p.image_px,

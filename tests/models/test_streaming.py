@@ -128,7 +128,8 @@ def test_cache_shapes_and_reset() -> None:
 def test_imu_is_the_window_input() -> None:
     """The IMU enters each step as the window's own input (B, 6, 640): its per-window mean removal
     (`stages.windows.api.model_input`) makes every chunk depend on the whole window, so it is not cached. A step that
-    returns an output needs it; earlier steps may omit it; another window's IMU changes the output."""
+    returns an output needs it (without it the step is cached, not encoded: an IMU gap skips a window, not the
+    stream); another window's IMU changes the output."""
     model = _model()
     imu = next(s for s in model.specs if s.is_sequence)
     seq = _sequence(model.specs, 8, batch=1)
@@ -139,8 +140,18 @@ def test_imu_is_the_window_input() -> None:
             assert stream.step(frames, None) is None
         with pytest.raises(ValueError, match="window's IMU input"):
             StreamingCore(model)(seq[7][0], seq[7][1][..., :80], stream.cache())  # type: ignore[arg-type]
+        assert stream.step(seq[7][0], None) is None and stream.steps_buffered == 7
+        for wrapper in (stream, RecomputeEncoder(model)):
+            wrapper.reset()
+            for frames, _ in seq[:7]:
+                wrapper.step(frames, None)
+            assert wrapper.step(seq[7][0], None) is None
+        stream.reset()
+        for frames, _ in seq[:7]:
+            stream.step(frames, None)
         out = stream.step(*seq[7])
         assert out is not None
+        _assert_same(out, _full(model.encoder, _window_inputs(model.specs, seq, 7)))
         other = StreamingCore(model)(seq[7][0], seq[0][1], stream.cache())  # type: ignore[arg-type]
     assert not torch.allclose(out.tokens, other[0].tokens, atol=1e-3)
 
