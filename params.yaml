@@ -126,7 +126,7 @@ train_mae:
 # any other train_mae output), its per-step representation and latency in data/<sequence>/embeddings.
 embed:
   steps_per_shard: 256
-  threads: 0
+  threads: 1  # pinned: the encoder's last bits depend on the thread count (stages/embed/params.py)
   device: auto
 
 # Training sets (pipeline/training_sets.py): simulated multi-sequence projects beside the mini one, split by

@@ -7,9 +7,9 @@ weights: late fusion W = 576, 9 heads, depths 3 + 2 + 4 (`cross_depth=4`, the la
 early fusion W = 768, D = 12; both print their transformer-block parameters (the paper's 83.7 M / 85.0 M) and
 their whole encoder's. B = 1, T = 8, every tube visible (5264 tokens), fp32, eval() + torch.inference_mode().
 * late, early: the full forward over one window (what a model without a cache runs every 0.2 s step);
-* late + cache: one steady-state `models.streaming.StreamingCore` step (spatial encoders on the newest frames and
-  the step's 2 IMU chunks, temporal + cross-modal stages over the window; the cache of the previous 7 steps is
-  passed in, as in the ONNX graph).
+* late + cache: one steady-state `models.streaming.StreamingCore` step (spatial encoders on the newest frames, the
+  IMU front-end on the window's IMU input, temporal + cross-modal stages over the window; the cache of the previous
+  7 steps is passed in, as in the ONNX graph).
 FLOPs: one forward / step counted on the meta device (`models.mae_cost`, `models.streaming`).
 
 CPU timing (always): `--warmup` untimed rounds, then `--rounds` interleaved rounds, each running every model once in
@@ -209,7 +209,7 @@ def main(args: argparse.Namespace) -> None:
     late_stages = stage_flops(encoders["late"])
     flops = {"late": late_stages["total"], "early": encoder_flops(encoders["early"]),
              "late + cache": streaming_step_flops(encoders["late"])}
-    share = (late_stages["front_ends"] + late_stages["spatial"]) / late_stages["total"]
+    share = late_stages["cacheable"] / late_stages["total"]
     cpu_name = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                      if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() \
         else platform.processor()
@@ -219,7 +219,7 @@ def main(args: argparse.Namespace) -> None:
           f"OMP_NUM_THREADS = {os.environ.get('OMP_NUM_THREADS')}), load average {os.getloadavg()[0]:.1f} at start\n")
     print(f"Late fusion FLOPs by stage (meta device): front-ends {late_stages['front_ends'] / 1e9:.1f} G, spatial "
           f"{late_stages['spatial'] / 1e9:.1f} G, temporal {late_stages['temporal'] / 1e9:.1f} G, cross "
-          f"{late_stages['cross'] / 1e9:.1f} G; cached share (front-ends + spatial) {share:.4f}, so a step costs "
+          f"{late_stages['cross'] / 1e9:.1f} G; cached share (frame front-ends + spatial) {share:.4f}, so a step costs "
           f"1 - 7/8 x {share:.4f} = {1 - 7 / 8 * share:.4f} of a forward (counted: "
           f"{flops['late + cache'] / flops['late']:.4f}).\n")
 

@@ -148,5 +148,5 @@ train_mae:
   checkpoint_every: 100
 embed:
   steps_per_shard: 256
-  threads: 0
+  threads: 1
   device: auto

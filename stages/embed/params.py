@@ -16,11 +16,14 @@ class EmbedParams:
     """Every tunable of `octo embed`.
 
     steps_per_shard: embedded steps per `pooled` shard (bounded memory: one shard is held); threads: torch CPU
-    threads (0 = torch's default); device: where the encoder runs (`auto` = CUDA when available).
+    threads, pinned by default because the last bits of the encoder's matrix products depend on the thread count
+    (measured: 1 vs 2 threads differ by ~1e-7): one value gives the same bytes on every host and worker, 0 takes
+    torch's default (faster on many cores, host-dependent last bits); device: where the encoder runs (`auto` = CUDA
+    when available; a GPU's bytes are its own).
     """
 
     steps_per_shard: int = 256
-    threads: int = 0
+    threads: int = 1
     device: Literal["auto", "cpu", "cuda"] = "auto"
 
 

@@ -9,7 +9,8 @@ other variants recompute). A broken step restarts the stream; a window whose IMU
 `imu_gap`) without a restart. Every step gets a row, embedded or with its reason (`layout`).
 
 Batch 1 (a robot's stream); pooled rows are written `steps_per_shard` at a time (bounded memory). Same inputs and
-params give the same `steps` and `pooled` bytes; `latency` is wall time.
+params (`threads` included: `stages.embed.params`) give the same `steps` and `pooled` bytes whatever the host's
+thread settings; `latency` is wall time.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """`octo embed` on the seed-11 mini sequence with a briefly trained tiny late-fusion MAE: every step gets a row; a
 step whose window coincides with a stored training window has exactly the full encoder's representation of that
 window's training inputs (so the step reader, the streaming cache and the IMU rule together give what the model was
-trained on); the bytes do not depend on the thread count; bad checkpoints are refused by name."""
+trained on); the pinned thread count gives the same bytes whatever the host's setting; bad checkpoints are
+refused by name."""
 
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ def embed_inputs(windows_seed11_run: Path, odo_seed11_run: Path, odo_seed11_sync
 @pytest.fixture(scope="module")
 def embedded(embed_inputs: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("embed") / "seed11" / "embeddings"
-    assert run(replace(EmbedParams(), threads=1, steps_per_shard=16), embed_inputs, out) == 0
+    assert run(replace(EmbedParams(), steps_per_shard=16), embed_inputs, out) == 0
     return out
 
 
@@ -106,15 +107,21 @@ def test_a_step_equals_the_full_encoder_on_the_coinciding_training_window(embedd
     assert checked >= 3, f"only {checked} windows on the step lattice"
 
 
-def test_the_bytes_do_not_depend_on_the_thread_count(embedded: Path, embed_inputs: dict[str, Path],
+def test_the_bytes_do_not_depend_on_the_host_threads(embedded: Path, embed_inputs: dict[str, Path],
                                                      tmp_path: Path) -> None:
-    out = tmp_path / "seed11" / "embeddings"
-    assert run(replace(EmbedParams(), threads=2, steps_per_shard=16), embed_inputs, out) == 0
-    assert steps_table(out).equals(steps_table(embedded))
-    for a, b in zip(iter_embeddings(out), iter_embeddings(embedded), strict=True):
-        assert np.array_equal(a[0], b[0])
-        assert np.array_equal(a[1], b[1])
+    """The pinned `threads` (1) gives the same bytes whatever the process's thread setting was; 2 threads give
+    values within 1e-5 (the last bits of the matrix products move)."""
+    torch.set_num_threads(2)
+    again = tmp_path / "again" / "seed11" / "embeddings"
+    assert run(replace(EmbedParams(), steps_per_shard=16), embed_inputs, again) == 0
+    two = tmp_path / "two" / "seed11" / "embeddings"
+    assert run(replace(EmbedParams(), threads=2, steps_per_shard=16), embed_inputs, two) == 0
     torch.set_num_threads(1)
+    for out in (again, two):
+        assert steps_table(out).equals(steps_table(embedded))
+    for a, b, c in zip(iter_embeddings(again), iter_embeddings(embedded), iter_embeddings(two), strict=True):
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        np.testing.assert_allclose(c[1], b[1], atol=ATOL, rtol=0)
 
 
 def test_a_bad_checkpoint_is_refused_by_name(embed_inputs: dict[str, Path], tmp_path: Path) -> None:
