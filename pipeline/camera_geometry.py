@@ -1,18 +1,21 @@
-"""Camera geometry shared by every stage that works in image space: plumb_bob, Bouguet rectification, the
+"""Camera geometry shared by every stage that works in image space: plumb_bob, OpenCV's stereo rectification, the
 rectified camera of each rig camera.
 
 The lens model is ROS `plumb_bob` (OpenCV's 5-coefficient model [k1, k2, p1, p2, k3]) on normalised coordinates;
 pixel centres sit at integer coordinates (OpenCV's convention, as the rig's `cx = (W - 1) / 2` says). Its inverse
 has no closed form; `undistort_normalized` solves it by Newton's method with the analytic Jacobian, to |residual|
 < 1e-12 (about 1e-10 px). Written here rather than taken from OpenCV: it is 40 lines of numpy that run once per
-camera, `cv2.undistortPoints` does a fixed number of fixed-point iterations (5 by default, visibly short of
-convergence in the corners of wide lenses) and OpenCV would be a 60 MB dependency used for nothing else.
+camera, and `cv2.undistortPoints` does a fixed number of fixed-point iterations (5 by default, visibly short of
+convergence in the corners of wide lenses).
 
-Rectification (`stereo_rectify`) is Bouguet's, as `cv2.stereoRectify` does it: each camera is rotated by half
-the relative rotation, then both by the rotation that puts the baseline on the x axis; both share one pinhole
-camera (focal length and principal point averaged over the two cameras) and the sensor's size. With one camera
-of a kind (or mode `undistort`) the rectified camera is the original pinhole without distortion (R = I).
-`rectified_cameras` makes that choice for the cameras of one kind (`event_camera`, `flir_camera`) of a rig.
+Rectification (`stereo_rectify`) is OpenCV's own `cv2.stereoRectify(..., flags=CALIB_ZERO_DISPARITY, alpha=0)`
+(Bouguet's method), what the reference pipeline rectifies with (REFERENCE_PIPELINE section 7, "Ground truth"), so
+the rectified cameras (`K` = OpenCV's P1 intrinsics: its new focal length and principal point for alpha = 0; the
+rotations R1 / R2) are the released dataset's. It was once written here: on the simulator's parallel
+pairs the two agree, but on a real, slightly misaligned pair OpenCV takes the smallest rotation bringing the
+baseline onto x and its own new camera, and a hand-written copy differed by 0.0127 deg and ~11 % of the pixel table.
+With one camera of a kind (or mode `undistort`) the rectified camera is the original pinhole without distortion
+(R = I). `rectified_cameras` makes that choice for the cameras of one kind (`event_camera`, `flir_camera`) of a rig.
 """
 
 from __future__ import annotations
@@ -115,49 +118,28 @@ def intrinsics(cam: CameraModel) -> np.ndarray:
     return np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
 
 
-def _rodrigues(rotvec: np.ndarray) -> np.ndarray:
-    theta = float(np.linalg.norm(rotvec))
-    if theta < 1e-15:
-        return np.eye(3)
-    k = rotvec / theta
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + np.sin(theta) * kx + (1.0 - np.cos(theta)) * (kx @ kx)
+def stereo_rectify(left: CameraModel, right: CameraModel, right_T_left: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """OpenCV's rectification of a stereo pair of equal size: (R_left, R_right, K), each (3, 3) float64; R_* are
+    rect_R_cam, K the shared rectified intrinsics (P1 = P2 but for the baseline column).
 
-
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = float(np.arccos(cos))
-    if theta < 1e-15:
-        return np.zeros(3)
-    if np.pi - theta < 1e-6:
-        raise ConfigError("stereo cameras face opposite directions (relative rotation ~180 deg); "
-                          "check body_T_sensor in rig.yaml")
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return w * (theta / (2.0 * np.sin(theta)))
-
-
-def stereo_rectify(right_T_left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bouguet rectifying rotations (R_left, R_right), each (3, 3) float64 rect_R_cam.
-
-    right_T_left: (4, 4) maps left-camera points to right-camera points (x_r = R x_l + T). After rotation both
-    cameras' optical axes are parallel and the baseline lies along the rectified x axis (R_right @ T ~ (tx, 0, 0)).
+    right_T_left: (4, 4) maps left-camera points to right-camera points (x_r = R x_l + T, OpenCV's R and T). After
+    rotation both optical axes are parallel and the baseline lies along the rectified x axis.
     """
-    R = right_T_left[:3, :3]
-    T = right_T_left[:3, 3]
-    r_right = _rodrigues(-0.5 * _rotvec(R))
-    r_left = r_right.T
-    t = r_right @ T
-    norm = float(np.linalg.norm(t))
-    if norm < 1e-9:
+    import cv2  # only stereo rigs need it
+
+    R, T = right_T_left[:3, :3], right_T_left[:3, 3]
+    if float(np.linalg.norm(T)) < 1e-9:
         raise ConfigError("stereo cameras have no baseline (same position in rig.yaml body_T_sensor)")
-    e1 = t / norm * (1.0 if t[0] >= 0 else -1.0)
-    e2 = np.array([-e1[1], e1[0], 0.0])
-    n2 = float(np.linalg.norm(e2))
-    if n2 < 1e-9:
-        raise ConfigError("stereo baseline is along the optical axis; the cameras cannot be rectified")
-    e2 /= n2
-    rect = np.stack([e1, e2, np.cross(e1, e2)])
-    return rect @ r_left, rect @ r_right
+    if np.trace(R) < 1.0:  # relative rotation above 90 deg
+        raise ConfigError("stereo cameras face directions more than 90 deg apart; check body_T_sensor in rig.yaml")
+    if abs(T[2]) > np.hypot(T[0], T[1]):
+        raise ConfigError("stereo baseline is mostly along the optical axis; the cameras cannot be rectified")
+    R1, R2, P1, *_ = cv2.stereoRectify(
+        intrinsics(left), np.asarray(left.distortion, np.float64)[None], intrinsics(right),
+        np.asarray(right.distortion, np.float64)[None], (left.width, left.height), np.ascontiguousarray(R),
+        np.ascontiguousarray(T).reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    return np.asarray(R1, np.float64), np.asarray(R2, np.float64), np.asarray(P1[:, :3], np.float64)
 
 
 def camera_model(rig_file: str, name: str, sensor: SensorSpec, needed_for: str) -> CameraModel:
@@ -202,8 +184,6 @@ def rectified_cameras(rig: Rig, rig_file: str, kind: str, cameras: list[str], mo
     if (cl.width, cl.height) != (cr.width, cr.height):
         raise ConfigError(f"{rig_file}: stereo cameras {left} and {right} differ in size "
                           f"({cl.width}x{cl.height} vs {cr.width}x{cr.height}); set rectify to undistort")
-    R_left, R_right = stereo_rectify(np.linalg.inv(_body_T(of_kind[right])) @ _body_T(of_kind[left]))
-    f = float(np.mean([cl.fx, cl.fy, cr.fx, cr.fy]))
-    K = np.array([[f, 0.0, (cl.cx + cr.cx) / 2], [0.0, f, (cl.cy + cr.cy) / 2], [0.0, 0.0, 1.0]])
+    R_left, R_right, K = stereo_rectify(cl, cr, np.linalg.inv(_body_T(of_kind[right])) @ _body_T(of_kind[left]))
     rot = {left: R_left, right: R_right}
     return {n: RectifiedCamera(n, models[n], K, rot[n], _body_T(rig.sensors[n]), "stereo") for n in cameras}

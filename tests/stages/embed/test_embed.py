@@ -135,3 +135,38 @@ def test_a_bad_checkpoint_is_refused_by_name(embed_inputs: dict[str, Path], tmp_
     with pytest.raises(OctoError, match=r"architecture .* differs"):
         load_mae(bad)
     assert not (tmp_path / "s" / "embeddings").exists()
+
+
+def test_the_onnx_step_equals_torch_on_held_out_windows(embed_inputs: dict[str, Path], tmp_path: Path) -> None:
+    """The exported streaming step of the trained model, run by onnxruntime with the cache filled from a held-out
+    (val/test) window's first 7 frames, gives the full encoder's output on that window within 1e-4."""
+    pytest.importorskip("onnxscript")
+    ort = pytest.importorskip("onnxruntime")
+    from models.onnx_export import export_streaming_step
+    from models.streaming import StreamingEncoder
+
+    mae = load_mae(embed_inputs["checkpoint"])
+    module = export_streaming_step(mae.model, tmp_path / "step.onnx")
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = ort.InferenceSession(str(tmp_path / "step.onnx"), options, providers=["CPUExecutionProvider"])
+    windows = WindowDataset([embed_inputs["windows"]], ["val", "test"])
+    frame_specs = [s for s in mae.config.modalities if not s.is_sequence]
+    assert len(windows) >= 2
+    for i in range(2):
+        stored = windows[i]
+        frames = {s.name: torch.cat([mae.frame_input(s.name, f) for f in stored[FRAME_ARRAY[s.name]].numpy()])
+                  for s in frame_specs}
+        imu = mae.imu_input(stored["imu"].numpy())
+        stream = StreamingEncoder(mae.model)
+        with torch.inference_mode():
+            for t in range(7):
+                stream.step({m: x[t:t + 1] for m, x in frames.items()})
+            cache = stream.cache()
+            want = mae.model.encoder({**{m: x[None] for m, x in frames.items()}, "imu": imu},
+                                     full_masks(mae.config.modalities, 1)).tokens
+        assert cache is not None
+        feed = {f"frame_{m}": x[7:8].numpy() for m, x in frames.items()} | {"imu": imu.numpy()}
+        feed |= {f"cache_{m}": c.numpy() for m, c in cache.items()}
+        out = dict(zip(module.output_names, session.run(None, feed)))
+        torch.testing.assert_close(torch.from_numpy(out["tokens"]), want, atol=1e-4, rtol=0)

@@ -1,13 +1,20 @@
-"""Event-camera geometry: plumb_bob inverse, the pixel table, and Bouguet stereo rectification."""
+"""Event-camera geometry: plumb_bob inverse, the pixel table, and stereo rectification (OpenCV's, as the reference)."""
 
 from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 
-from pipeline.camera_geometry import distort_normalized, intrinsics, stereo_rectify, undistort_normalized
+from pipeline.camera_geometry import (
+    distort_normalized,
+    intrinsics,
+    rectified_cameras,
+    stereo_rectify,
+    undistort_normalized,
+)
 from pipeline.errors import ConfigError
 from schemas.rig import CameraModel, ClockFilterParams, PpsProtocol, Rig, SensorSpec, SyncSpec
 from stages.events.rectify import build_pixel_maps, pixel_map
@@ -59,7 +66,7 @@ def test_stereo_rectification_puts_points_on_the_same_row() -> None:
     right_T_left = np.eye(4)
     right_T_left[:3, :3] = _rot(1, 2.0) @ _rot(0, -1.0) @ _rot(2, 0.5)
     right_T_left[:3, 3] = [-0.12, 0.004, -0.002]  # right camera 12 cm to the right
-    R_l, R_r = stereo_rectify(right_T_left)
+    R_l, R_r, K = stereo_rectify(CAM, CAM, right_T_left)
     for R in (R_l, R_r):
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     rng = np.random.default_rng(0)
@@ -70,10 +77,38 @@ def test_stereo_rectification_puts_points_on_the_same_row() -> None:
     np.testing.assert_allclose(a[:, 2], b[:, 2], atol=1e-12)  # parallel optical axes
     assert np.all(a[:, 0] / a[:, 2] > b[:, 0] / b[:, 2])  # positive disparity
     np.testing.assert_allclose(R_l[:, 2] @ np.array([0, 0, 1.0]), 1.0, atol=2e-3)  # rotations stay small
+    assert K[0, 0] == K[1, 1] and K[0, 1] == 0 and np.array_equal(K[2], [0, 0, 1])
 
 
-def _sensor(role: str, x_m: float, camera: CameraModel | None) -> SensorSpec:
-    body_T = np.array([[0, 0, 1, 1.2], [-1, 0, 0, x_m], [0, -1, 0, 1.5], [0, 0, 0, 1.0]])
+def test_a_misaligned_rig_pair_is_rectified_as_cv2_stereo_rectify_does() -> None:
+    """0.5 deg yaw, 0.3 deg pitch, 2 cm / 1 cm off the baseline, unequal lenses: the rig's rectified cameras are
+    OpenCV's R1, R2 and P1 (CALIB_ZERO_DISPARITY, alpha 0) exactly, as the reference's released K_rect and R3."""
+    right_cam = dataclasses.replace(CAM, fx=318.0, fy=319.5, cx=321.2, cy=238.1,
+                                    distortion=(-0.25, 0.06, -0.0004, 0.0007, 0.0))
+    body_T_left = np.array([[0, 0, 1, 1.2], [-1, 0, 0, 0.06], [0, -1, 0, 1.5], [0, 0, 0, 1.0]])
+    left_T_right = np.eye(4)
+    left_T_right[:3, :3] = _rot(1, 0.5) @ _rot(0, 0.3)  # yaw about the optical y axis, pitch about x
+    left_T_right[:3, 3] = [0.12, 0.02, 0.01]
+    body_T_right = body_T_left @ left_T_right
+    rig = _rig({"event_camera_0": _sensor("left", 0.06, CAM, body_T_left),
+                "event_camera_1": _sensor("right", -0.06, right_cam, body_T_right)})
+    cams = rectified_cameras(rig, "rig.yaml", "event_camera", ["event_camera_0", "event_camera_1"], "auto", "test")
+    right_T_left = np.linalg.inv(left_T_right)
+    R1, R2, P1, P2, *_ = cv2.stereoRectify(
+        intrinsics(CAM), np.array([CAM.distortion]), intrinsics(right_cam), np.array([right_cam.distortion]),
+        (640, 480), right_T_left[:3, :3].copy(), right_T_left[:3, 3].reshape(3, 1).copy(),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    np.testing.assert_allclose(cams["event_camera_0"].rect_R_cam, R1, atol=1e-12)
+    np.testing.assert_allclose(cams["event_camera_1"].rect_R_cam, R2, atol=1e-12)
+    for cam in cams.values():
+        assert cam.mode == "stereo"
+        np.testing.assert_allclose(cam.K, P1[:, :3], atol=1e-9)
+    np.testing.assert_allclose(P2[:, :3], P1[:, :3], atol=1e-9)
+
+
+def _sensor(role: str, x_m: float, camera: CameraModel | None, body_T: np.ndarray | None = None) -> SensorSpec:
+    if body_T is None:
+        body_T = np.array([[0, 0, 1, 1.2], [-1, 0, 0, x_m], [0, -1, 0, 1.5], [0, 0, 0, 1.0]])
     return SensorSpec("event_camera", f"/{role}", "event_camera_msgs/msg/EventPacket", role,
                       tuple(body_T.ravel().tolist()), SyncSpec("event_trigger", "EVENT"), camera=camera)
 
