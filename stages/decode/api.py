@@ -43,7 +43,7 @@ __all__ = [
     "iter_lidar_scans", "lidar_fields", "lidar_imu", "lidar_metadata", "lidar_metadata_json", "lidar_returns",
     "lidar_scan_count", "lidar_scan_index", "lidar_sensor_info", "open_decoded", "read_can_frames",
     "read_can_signals", "read_lidar_fields", "read_lidar_scan", "read_triggers", "scan_name", "streams_of_type",
-    "video_path"
+    "video_frames", "video_path"
 ]
 
 Decoded = ShardSet | str | Path
@@ -65,6 +65,11 @@ def streams_of_type(decoded: Decoded, stream_type: str) -> list[str]:
 def video_path(decoded: Decoded, stream: str) -> Path:
     """The remuxed HEVC `<stream>/video.mp4` (frame i = row i of `<stream>/frames`, synthetic MP4 timestamps)."""
     return open_decoded(decoded).file(stream, VIDEO_FILE)
+
+
+def video_frames(decoded: Decoded, stream: str) -> pa.Table:
+    """The camera stream's frame table (`schemas.shards.VIDEO_FRAMES`): row i is frame i of its video.mp4."""
+    return open_decoded(decoded).read_table(f"{stream}/{VIDEO_FRAMES_TABLE}")
 
 
 class DecodedVideo:

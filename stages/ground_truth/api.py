@@ -25,11 +25,20 @@ import pyarrow as pa
 
 from pipeline.errors import OctoError
 from pipeline.shards import ShardSet, open_shards
-from stages.ground_truth.encoding import decode_depth_m, decode_flow
+from stages.ground_truth.encoding import (
+    DEPTH_SCALE_PER_M,
+    FLOW_INVALID,
+    FLOW_SCALE,
+    decode_depth_m,
+    decode_flow,
+    encode_depth_cm,
+    encode_flow,
+)
 from stages.ground_truth.layout import CHUNKS, FRAMES_TABLE, REPORT_FILE, STAGE_NAME
 
-__all__ = ["GroundTruthFrame", "cameras", "frames_table", "ground_truth_report", "iter_frames", "open_ground_truth",
-           "read_at", "read_frame"]
+__all__ = ["DEPTH_SCALE_PER_M", "FLOW_INVALID", "FLOW_SCALE", "GroundTruthFrame", "cameras", "encode_depth_cm",
+           "encode_flow", "frames_table", "ground_truth_report", "iter_frames", "open_ground_truth", "read_at",
+           "read_frame"]
 
 GroundTruth = str | Path | ShardSet
 
