@@ -121,6 +121,12 @@ train_mae:
   num_workers: 0
   checkpoint_every: 100
 
+# Release export (stages/export/params.py: ExportParams): every sequence in the published OctoSense layout
+# (data/<sequence>/release: data.h5, events.h5, rgb_left_rect_depth.h5, flow.h5, img_<side>.mp4, metadata.jsonl),
+# checked against schemas/release_schema.yaml.
+export:
+  events_chunk_rows: 500000
+
 # Streaming embeddings (stages/embed/params.py: EmbedParams): every sequence streamed step by step (0.2 s) through
 # the late-fusion MAE (data/mae/late, so `late` must stay in train_mae.variants; `octo embed --checkpoint` takes
 # any other train_mae output), its per-step representation and latency in data/<sequence>/embeddings.

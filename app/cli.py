@@ -46,11 +46,26 @@ def octo(verbose: int) -> None:
 @octo.command()
 @click.argument("bag", type=click.Path(path_type=Path))
 def info(bag: Path) -> None:
-    """Print topics, message types, counts, rates, bytes per topic and duration of BAG.
+    """Print topics, message types, counts, rates, bytes per topic and duration of BAG; or check a released sequence.
 
-    BAG is a rosbag2 directory (mcap or sqlite3), a .mcap file, a ROS 1 .bag file or an Ouster .pcap.
+    BAG is a rosbag2 directory (mcap or sqlite3), a .mcap file, a ROS 1 .bag file or an Ouster .pcap; or a released
+    OctoSense sequence (a directory with data.h5 / events.h5), checked against schemas/release_schema.yaml (exit 1
+    when it does not match).
     """
+    if bag.is_dir() and any((bag / name).exists() for name in ("data.h5", "events.h5")):
+        sys.exit(_print_release_check(bag))
     sys.exit(print_bag_info(bag))
+
+
+def _print_release_check(directory: Path) -> int:
+    from pipeline.release_schema import validate_release
+
+    problems = validate_release(directory)
+    for name, found in problems.items():
+        click.echo(f"{name}: {'ok' if not found else f'{len(found)} problems'}")
+        for line in found:
+            click.echo(f"  {line}")
+    return 1 if any(problems.values()) else 0
 
 
 def _unwrap_optional(tp: Any) -> Any:

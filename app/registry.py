@@ -12,6 +12,7 @@ from stages.clock_sync import STAGE as CLOCK_SYNC
 from stages.decode import STAGE as DECODE
 from stages.embed import STAGE as EMBED
 from stages.events import STAGE as EVENTS
+from stages.export import STAGE as EXPORT
 from stages.ground_truth import STAGE as GROUND_TRUTH
 from stages.odometry import STAGE as ODOMETRY
 from stages.report import report_stage
@@ -21,7 +22,7 @@ from stages.train_mae import STAGE as TRAIN_MAE
 from stages.train_tokenizer import STAGE as TRAIN_TOKENIZER
 from stages.windows import STAGE as WINDOWS
 
-_PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC, ODOMETRY, GROUND_TRUTH, EVENTS, WINDOWS)
+_PRODUCERS: tuple[Stage, ...] = (SIMULATE, DECODE, CLOCK_SYNC, ODOMETRY, GROUND_TRUTH, EVENTS, WINDOWS, EXPORT)
 REPORT = report_stage(tuple(dict.fromkeys(s.output for s in _PRODUCERS)))
 
 STAGES: dict[str, Stage] = {s.name: s for s in (*_PRODUCERS, REPORT, TRAIN_TOKENIZER, TOKENS, TRAIN_MAE, EMBED)}

@@ -128,6 +128,28 @@ stages:
       outs:
         - data/${item}/windows
 
+  export:
+    foreach: ${sequences}
+    do:
+      cmd: octo export data/${item} --params params.yaml
+      deps:
+        - data/${item}/decoded
+        - data/${item}/synced
+        - data/${item}/odometry
+        - data/${item}/ground_truth
+        - data/${item}/raw
+        - ../../stages/export
+        - ../../stages/decode
+        - ../../stages/clock_sync
+        - ../../stages/odometry
+        - ../../stages/ground_truth
+        - ../../schemas
+        - ../../pipeline
+      params:
+        - export
+      outs:
+        - data/${item}/release
+
   report:
     foreach: ${sequences}
     do:
@@ -140,6 +162,7 @@ stages:
         - data/${item}/ground_truth
         - data/${item}/events
         - data/${item}/windows
+        - data/${item}/release
         - ../../stages/report
         - ../../schemas
         - ../../pipeline

@@ -146,6 +146,8 @@ train_mae:
   steps: 200
   num_workers: 0
   checkpoint_every: 100
+export:
+  events_chunk_rows: 500000
 embed:
   steps_per_shard: 256
   threads: 1
