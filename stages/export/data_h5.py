@@ -16,7 +16,7 @@ Released groups written, and where ours differs in meaning (each says so in its 
   The time column is float32 as released (~61 µs resolution at 600 s).
 - `calib/`: A_T_B (4, 4) float64 (maps B into A) for every pair of the reference's names whose sensors exist.
 Ours, under new names: `ouster/column_t` (N, W) float64 s per-column main times (NaN unmapped), `octo/clock_qa`
-(JSON of clock_sync's report).
+(JSON of clock_sync's report), `octo/trajectory/{t, world_T_body}` (our body trajectory).
 """
 
 from __future__ import annotations
@@ -232,6 +232,12 @@ def write_car(f: h5py.File, synced: Path, stream: str) -> list[str]:
     return written
 
 
-def write_clock_qa(f: h5py.File, synced: Path) -> None:
-    """`octo/clock_qa`: clock_sync's per-sensor report as JSON (ours)."""
-    f.require_group("octo")["clock_qa"] = json.dumps(synced_api.clock_report(synced), sort_keys=True, default=str)
+def write_ours(f: h5py.File, synced: Path, odometry: Path) -> None:
+    """`octo/clock_qa` (clock_sync's per-sensor report as JSON) and `octo/trajectory/{t, world_T_body}` (our body
+    trajectory at its knots, float64: the released `ouster/odom` is the LiDAR's)."""
+    group = f.require_group("octo")
+    group["clock_qa"] = json.dumps(synced_api.clock_report(synced), sort_keys=True, default=str)
+    traj = odometry_api.trajectory(odometry)
+    group["trajectory/t"] = seconds(traj.t_ns)
+    group["trajectory/world_T_body"] = traj.world_T_body
+    group["trajectory"].attrs["frame"] = "body (x forward, y left, z up); world = the body at the first scan"

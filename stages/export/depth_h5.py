@@ -8,6 +8,9 @@ ground truth of the left RGB camera, one labelled frame at a time (bounded memor
 attrs `depth_scale_cm` = 100, `n_scans` = N. `flow.h5`: `flow_uv` (N, 2, H, W) int16 (1/8 px, -32768 invalid,
 fill value too), attrs `flow_gap`, `flow_scale`, `flow_invalid`, `n_scans`.
 
+The same two files for each event camera are ours, `ev_<side>_rect_depth.h5` and `ev_<side>_flow.h5` (the
+reference labels only the left RGB camera), with `ev<l|r>_T_ouster` in place of `imgl_T_ouster`.
+
 Where ours differs (attrs say so): a label is defined at its RGB frame's mid-exposure time (the reference's at the
 LiDAR scan time, with the frame up to 5 ms away uncompensated), so `timestamps` are frame times; N counts the
 labelled frames (one per scan that has a left frame within 50 ms), not every scan; the flow goes to the frame
@@ -29,11 +32,12 @@ def _blosc() -> dict[str, object]:
     return dict(hdf5plugin.Blosc2(cname="zstd", clevel=5, filters=hdf5plugin.Blosc2.BITSHUFFLE))
 
 
-def write_depth_and_flow(depth_path: Path, flow_path: Path, ground_truth: Path, camera: str,
-                         imgl_T_ouster: np.ndarray, scan_rows: dict[int, int],
-                         map_T_lidar_at: object, raw_res: tuple[int, int]) -> int:
-    """Both files for `camera` (module docstring); `scan_rows` maps a decode scan number to its row of `ouster/t`;
-    `map_T_lidar_at(t_ns (N,)) -> (N, 4, 4)` the LiDAR's pose. Returns the label count."""
+def write_depth_and_flow(depth_path: Path, flow_path: Path, ground_truth: Path, camera: str, cam_T_ouster: np.ndarray,
+                         scan_rows: dict[int, int], map_T_lidar_at: object, raw_res: tuple[int, int],
+                         extrinsic_name: str = "imgl_T_ouster") -> int:
+    """Both files for `camera` (module docstring); `cam_T_ouster` (4, 4) is stored as `extrinsic_name`; `scan_rows`
+    maps a decode scan number to its row of `ouster/t`; `map_T_lidar_at(t_ns (N,)) -> (N, 4, 4)` the LiDAR's pose.
+    Returns the label count."""
     frames = gt_api.frames_table(ground_truth, camera)
     n = frames.num_rows
     first = next(gt_api.iter_frames(ground_truth, camera), None)
@@ -51,7 +55,7 @@ def write_depth_and_flow(depth_path: Path, flow_path: Path, ground_truth: Path, 
             t_ns[i], gap_s[i] = f.t_ns, (f.flow_t_ns - f.t_ns) / 1e9
         dfile["K_rect"] = first.K
         dfile["R3"] = first.rect_R_cam
-        dfile["imgl_T_ouster"] = imgl_T_ouster
+        dfile[extrinsic_name] = cam_T_ouster
         dfile["raw_res"] = np.array(raw_res, np.int32)
         dfile.create_dataset("poses", data=np.asarray(map_T_lidar_at(t_ns), np.float32), **_blosc())  # type: ignore[operator]
         dfile["timestamps"] = t_ns / 1e9

@@ -1,7 +1,8 @@
 """`octo export` (`run`): one sequence's stage outputs -> the released OctoSense layout in `<sequence>/release/`.
 
 Files (flat, the released names; `stages.export.*_h5` say what each holds and where ours differs): `data.h5`,
-`events.h5`, `rgb_left_rect_depth.h5` and `flow.h5` (the left RGB camera's ground truth), `img_<side>.mp4` (our
+`events.h5`, `rgb_left_rect_depth.h5` and `flow.h5` (the left RGB camera's ground truth; ours beside them:
+`ev_<side>_rect_depth.h5`, `ev_<side>_flow.h5` for each event camera), `img_<side>.mp4` (our
 decoded video, stream-copied: frame j is `img/<side>/t[j]`), `metadata.jsonl` (one record), and our
 `_manifest.json`. The finished files are checked against `schemas/release_schema.yaml`
 (`pipeline.release_schema`) before the output is completed: a mismatch is an error, never a release.
@@ -72,7 +73,7 @@ def _write_data(path: Path, paths: dict[str, Path], rig: Rig, names: ReleaseName
             writer.count(FILES, "gps_fixes", data_h5.write_gps(f, synced, f"{names.gps}/fix"))
         if names.can and f"{names.can}/signals" in tables:
             writer.set_info(FILES, car=data_h5.write_car(f, synced, f"{names.can}/signals"))
-        data_h5.write_clock_qa(f, synced)
+        data_h5.write_ours(f, synced, paths["odometry"])
     return sorted(set(dropouts))
 
 
@@ -90,22 +91,32 @@ def _write_events(path: Path, p: ExportParams, paths: dict[str, Path], rig: Rig,
             writer.count(FILES, f"ev_{side}_dropped_before_main_zero", counts.before_main_zero)
 
 
-def _write_ground_truth(out_dir: Path, paths: dict[str, Path], rig: Rig, names: ReleaseNames,
-                        writer: ShardWriter) -> int:
-    left = names.rgb["left"]
+def _write_ground_truth(paths: dict[str, Path], rig: Rig, names: ReleaseNames, writer: ShardWriter) -> int:
+    """The left RGB camera's depth and flow files (released names) and each event camera's (ours); returns the
+    left RGB label count."""
     assert names.lidar is not None
-    if left not in gt_api.cameras(paths["ground_truth"]):
-        writer.warn(f"export: {paths['ground_truth']} has no labels for {left}; no depth or flow file")
-        return 0
-    body = {n: np.asarray(rig.sensors[n].body_T_sensor, np.float64).reshape(4, 4) for n in (left, names.lidar)}
+    labelled = gt_api.cameras(paths["ground_truth"])
     traj = odometry_api.trajectory(paths["odometry"])
     index = synced_api.lidar_scan_index(paths["synced"], names.lidar).column("scan").to_numpy()
-    camera = rig.sensors[left].camera
-    assert camera is not None
-    return write_depth_and_flow(
-        writer.add_file(FILES, "rgb_left_rect_depth.h5"), writer.add_file(FILES, "flow.h5"), paths["ground_truth"],
-        left, np.linalg.inv(body[left]) @ body[names.lidar], {int(s): i for i, s in enumerate(index.tolist())},
-        lambda t_ns: traj.poses_at(t_ns) @ body[names.lidar], (camera.width, camera.height))
+    scan_rows = {int(s): i for i, s in enumerate(index.tolist())}
+    body_T_lidar = np.asarray(rig.sensors[names.lidar].body_T_sensor, np.float64).reshape(4, 4)
+    files = [(names.rgb["left"], "rgb_left_rect_depth.h5", "flow.h5", "imgl_T_ouster")]
+    files += [(s, f"ev_{side}_rect_depth.h5", f"ev_{side}_flow.h5", f"ev{side[0]}_T_ouster")
+              for side, s in names.events.items()]
+    counts = {}
+    for sensor, depth_name, flow_name, extrinsic in files:
+        if sensor not in labelled:
+            writer.warn(f"export: {paths['ground_truth']} has no labels for {sensor}; no {depth_name}")
+            continue
+        camera = rig.sensors[sensor].camera
+        assert camera is not None
+        body_T_cam = np.asarray(rig.sensors[sensor].body_T_sensor, np.float64).reshape(4, 4)
+        counts[sensor] = write_depth_and_flow(
+            writer.add_file(FILES, depth_name), writer.add_file(FILES, flow_name), paths["ground_truth"], sensor,
+            np.linalg.inv(body_T_cam) @ body_T_lidar, scan_rows, lambda t_ns: traj.poses_at(t_ns) @ body_T_lidar,
+            (camera.width, camera.height), extrinsic)
+        writer.count(FILES, f"{depth_name.removesuffix('.h5')}_labels", counts[sensor])
+    return counts.get(names.rgb["left"], 0)
 
 
 def _metadata(sequence: str, rig: Rig, paths: dict[str, Path], dropouts: list[str], data_path: Path) -> dict:
@@ -134,7 +145,7 @@ def run(params: ExportParams, inputs: StageInputs, out: Path) -> int:
         data_path = writer.add_file(FILES, "data.h5")
         dropouts = _write_data(data_path, paths, rig, names, writer)
         _write_events(writer.add_file(FILES, "events.h5"), p, paths, rig, names, writer)
-        writer.count(FILES, "depth_labels", _write_ground_truth(out, paths, rig, names, writer))
+        _write_ground_truth(paths, rig, names, writer)
         for side, sensor in names.rgb.items():
             shutil.copyfile(decoded_api.video_path(paths["decoded"], sensor), writer.add_file(FILES, f"img_{side}.mp4"))
         record = _metadata(sequence, rig, paths, dropouts, data_path)

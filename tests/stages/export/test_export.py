@@ -42,7 +42,8 @@ def test_the_release_matches_the_schema_and_lists_its_files(release: tuple[Path,
     out, _ = release
     assert validate_release(out) == {"data.h5": [], "events.h5": [], "rgb_left_rect_depth.h5": [], "flow.h5": []}
     assert {p.name for p in out.iterdir()} >= {"data.h5", "events.h5", "rgb_left_rect_depth.h5", "flow.h5",
-                                                 "img_left.mp4", "metadata.jsonl", "_manifest.json"}
+                                                 "img_left.mp4", "metadata.jsonl", "_manifest.json",
+                                                 "ev_left_rect_depth.h5", "ev_left_flow.h5"}
     record = json.loads((out / "metadata.jsonl").read_text())
     assert record["bag_id"] == "seed11" and record["duration_s"] > 10 and record["distance_m"] > 10
     assert 0 <= record["idle_fraction"] < 0.5 and record["mean_speed_mph"] > 5
@@ -67,6 +68,8 @@ def test_the_imus_and_frames_hold_our_values_in_released_units(release: tuple[Pa
         traj = odometry_api.trajectory(inputs["odometry"])
         np.testing.assert_allclose(f["ouster/odom/map_T_lidart"][()],
                                    traj.world_T_body @ _body_T(rig_dir, "lidar"), atol=1e-12)
+        np.testing.assert_array_equal(f["octo/trajectory/world_T_body"][()], traj.world_T_body)
+        assert json.loads(f["octo/clock_qa"][()])["sensors"]
         first = int(np.flatnonzero(np.any(f["ouster/range_pcl"][:, 0] != 0, axis=1))[0])
         scan = int(synced_api.lidar_scan_index(synced, "lidar").column("scan")[first].as_py())
         d = odometry_api.read_deskewed_scan(inputs["odometry"], scan)
@@ -109,6 +112,11 @@ def test_depth_and_flow_are_our_ground_truth(release: tuple[Path, dict[str, Path
             np.testing.assert_array_equal(fl["flow_uv"][i].transpose(1, 2, 0), gt_api.encode_flow(f.flow_px))
             np.testing.assert_allclose(d["K_rect"][()], f.K)
         assert fl.attrs["flow_scale"] == 8 and fl.attrs["flow_invalid"] == -32768
+    events = gt_api.frames_table(inputs["ground_truth"], "event_camera_0").to_pydict()
+    with h5py.File(out / "ev_left_rect_depth.h5", "r") as d:  # ours: the event camera's labels, same layout
+        f = gt_api.read_frame(inputs["ground_truth"], "event_camera_0", events["frame"][0])
+        np.testing.assert_array_equal(d["depth_cm"][0], gt_api.encode_depth_cm(f.depth_m))
+        assert "evl_T_ouster" in d and d.attrs["n_scans"] == len(events["frame"])
 
 
 def test_a_rig_without_what_the_release_needs_is_refused(odo_seed11_run: Path) -> None:
