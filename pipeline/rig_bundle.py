@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from pipeline.config import from_mapping, read_yaml
 from pipeline.errors import ConfigError, OctoError
 from schemas.rig import Rig
@@ -38,6 +40,11 @@ def load_rig(directory: str | Path) -> RigBundle:
         if len(sensor.body_T_sensor) != 16:
             raise ConfigError(f"{path}: sensors.{name}.body_T_sensor must have 16 numbers (row-major 4x4)")
     return RigBundle(directory, rig)
+
+
+def body_T_sensor(rig: Rig, name: str) -> np.ndarray:
+    """(4, 4) float64 pose of sensor `name` in the body frame (rig.yaml `body_T_sensor`, row-major)."""
+    return np.asarray(rig.sensors[name].body_T_sensor, np.float64).reshape(4, 4)
 
 
 def pick_sensor(rig: Rig, kind: str, name: str, key: str, role: str | None = None) -> str:

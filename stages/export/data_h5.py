@@ -29,6 +29,7 @@ import hdf5plugin
 import numpy as np
 
 from pipeline.errors import OctoError
+from pipeline.rig_bundle import body_T_sensor
 from schemas.rig import Rig
 from stages.clock_sync import api as synced_api
 from stages.decode import api as decoded_api
@@ -55,16 +56,12 @@ def seconds(t_ns: np.ndarray) -> np.ndarray:
     return np.asarray(t_ns, np.int64) / NS_PER_S
 
 
-def _body_T(rig: Rig, name: str) -> np.ndarray:
-    return np.asarray(rig.sensors[name].body_T_sensor, np.float64).reshape(4, 4)
-
-
 def write_calib(f: h5py.File, rig: Rig, names: ReleaseNames) -> list[str]:
     """`calib/<A>_T_<B>` for each of the reference's pairs whose sensors the rig has; returns the keys written."""
     group = f.require_group("calib")
     written = []
     for key, (a, b) in names.calib_pairs().items():
-        group[key] = np.linalg.inv(_body_T(rig, a)) @ _body_T(rig, b)
+        group[key] = np.linalg.inv(body_T_sensor(rig, a)) @ body_T_sensor(rig, b)
         written.append(key)
     group.attrs["convention"] = "A_T_B maps a point in frame B into frame A (4x4, m)"
     # the reference's cal_map names its calibration bags and Kalibr files; ours is the rig bundle
@@ -87,24 +84,21 @@ def write_vectornav(f: h5py.File, synced: Path, imu: str) -> int:
     return t.num_rows
 
 
-def write_ouster(f: h5py.File, decoded: Path, synced: Path, odometry: Path, rig: Rig, lidar: str,
-                 left_rgb: str | None) -> int:
-    """`ouster/` (module docstring); returns the scan count."""
+def write_ouster(f: h5py.File, decoded: Path, synced: Path, odometry: Path, traj: odometry_api.Trajectory,
+                 rig: Rig, lidar: str, left_rgb: str | None) -> int:
+    """`ouster/` (module docstring); `traj` is `odometry`'s trajectory. Returns the scan count."""
     group = f.require_group("ouster")
     group["metadata_json"] = decoded_api.lidar_metadata_json(decoded, lidar)
     index = synced_api.lidar_scan_index(synced, lidar)
     mapped = index.column("n_mapped_columns").to_numpy() > 0
     group["t"] = np.where(mapped, seconds(index.column("last_t_ns").to_numpy()), np.nan)
     group.attrs["t_note"] = "last mapped column's main time of each scan (NaN: no column mapped)"
-    columns = [np.where(c.mapped, seconds(c.t_ns), np.nan) for c in synced_api.iter_lidar_column_times(synced, lidar)]
-    group.create_dataset("column_t", data=np.stack(columns), chunks=(1, columns[0].size),
-                         **hdf5plugin.Blosc2(cname="zstd", clevel=5))
     _write_ouster_imu(group, synced, lidar)
-    body_T_lidar = _body_T(rig, lidar)
-    _write_point_clouds(group, decoded, odometry, lidar, index.column("scan").to_numpy(), body_T_lidar)
+    body_T_lidar = body_T_sensor(rig, lidar)
+    _write_scans(group, decoded, synced, odometry, lidar, index.column("scan").to_numpy(), body_T_lidar)
     if left_rgb is not None:
-        group["imgl_T_ouster"] = np.linalg.inv(_body_T(rig, left_rgb)) @ body_T_lidar
-    _write_odom(group.require_group("odom"), odometry, body_T_lidar)
+        group["imgl_T_ouster"] = np.linalg.inv(body_T_sensor(rig, left_rgb)) @ body_T_lidar
+    _write_odom(group.require_group("odom"), traj, body_T_lidar)
     return index.num_rows
 
 
@@ -128,22 +122,27 @@ def _write_ouster_imu(group: h5py.Group, synced: Path, lidar: str) -> None:
     group.attrs["imu_note"] = note
 
 
-def _write_point_clouds(group: h5py.Group, decoded: Path, odometry: Path, lidar: str, scans: np.ndarray,
-                        body_T_lidar: np.ndarray) -> None:
-    """`range_pcl` (N, P, 3) int32 mm, `refl_pcl` uint8, `sig_pcl` uint16, `nir_pcl` uint16 (N, P): each scan's
-    deskewed valid points (our odometry's, at its reference time) in the LiDAR frame, row-major over the staggered
-    image, zero-padded to P = H x W; a scan without a deskewed scan stays all zero (as the reference's empty frame).
-    mm are truncated toward zero, as the reference's `(x * 1000).astype(int32)`."""
+def _write_scans(group: h5py.Group, decoded: Path, synced: Path, odometry: Path, lidar: str, scans: np.ndarray,
+                 body_T_lidar: np.ndarray) -> None:
+    """Per scan, in one pass (one scan in memory): `column_t` (N, W) float64 s, its columns' main times (NaN
+    unmapped; ours); `range_pcl` (N, P, 3) int32 mm, `refl_pcl` uint8, `sig_pcl` uint16, `nir_pcl` uint16 (N, P):
+    the scan's deskewed valid points (our odometry's, at its reference time) in the LiDAR frame, row-major over the
+    staggered image, zero-padded to P = H x W; a scan without a deskewed scan stays all zero (as the reference's
+    empty frame). mm are truncated toward zero, as the reference's `(x * 1000).astype(int32)`."""
     deskewed = odometry_api.DeskewedScans(odometry)
     first = decoded_api.read_lidar_scan(decoded, lidar, int(scans[0]))
-    n, p = scans.size, first.range_mm.size
+    n, p, w = scans.size, first.range_mm.size, first.range_mm.shape[1]
     blosc = dict(hdf5plugin.Blosc2(cname="zstd", clevel=5, filters=hdf5plugin.Blosc2.BITSHUFFLE))
+    column_t = group.create_dataset("column_t", (n, w), np.float64, chunks=(1, w),
+                                    **hdf5plugin.Blosc2(cname="zstd", clevel=5))
     xyz = group.create_dataset("range_pcl", (n, p, 3), np.int32, chunks=(1, p, 3), **blosc)
     fields = {name: group.create_dataset(name, (n, p), dtype, chunks=(1, p), **blosc)
               for name, dtype in (("refl_pcl", np.uint8), ("sig_pcl", np.uint16), ("nir_pcl", np.uint16))}
     R_bl, t_bl = body_T_lidar[:3, :3], body_T_lidar[:3, 3]
     written = 0
     for row, scan in enumerate(scans.tolist()):
+        columns = synced_api.lidar_column_times(synced, lidar, int(scan))
+        column_t[row] = np.where(columns.mapped, seconds(columns.t_ns), np.nan)
         try:
             d = deskewed[int(scan)]
         except KeyError:
@@ -165,9 +164,8 @@ def _write_point_clouds(group: h5py.Group, decoded: Path, odometry: Path, lidar:
                                f"time; {n - written} of {n} scans without a deskewed scan are all zero")
 
 
-def _write_odom(group: h5py.Group, odometry: Path, body_T_lidar: np.ndarray) -> None:
+def _write_odom(group: h5py.Group, traj: odometry_api.Trajectory, body_T_lidar: np.ndarray) -> None:
     """Our trajectory as the LiDAR's pose and velocities (the released `ouster/odom` names)."""
-    traj = odometry_api.trajectory(odometry)
     t_ns, world_T_body = traj.t_ns, traj.world_T_body
     lin_body, ang_body = traj.velocities_at(t_ns)
     R_bl, p_bl = body_T_lidar[:3, :3], body_T_lidar[:3, 3]
@@ -232,12 +230,11 @@ def write_car(f: h5py.File, synced: Path, stream: str) -> list[str]:
     return written
 
 
-def write_ours(f: h5py.File, synced: Path, odometry: Path) -> None:
+def write_ours(f: h5py.File, synced: Path, traj: odometry_api.Trajectory) -> None:
     """`octo/clock_qa` (clock_sync's per-sensor report as JSON) and `octo/trajectory/{t, world_T_body}` (our body
     trajectory at its knots, float64: the released `ouster/odom` is the LiDAR's)."""
     group = f.require_group("octo")
     group["clock_qa"] = json.dumps(synced_api.clock_report(synced), sort_keys=True, default=str)
-    traj = odometry_api.trajectory(odometry)
     group["trajectory/t"] = seconds(traj.t_ns)
     group["trajectory/world_T_body"] = traj.world_T_body
     group["trajectory"].attrs["frame"] = "body (x forward, y left, z up); world = the body at the first scan"

@@ -19,6 +19,7 @@ labelled frames (one per scan that has a left frame within 50 ms), not every sca
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -33,31 +34,31 @@ def _blosc() -> dict[str, object]:
 
 
 def write_depth_and_flow(depth_path: Path, flow_path: Path, ground_truth: Path, camera: str, cam_T_ouster: np.ndarray,
-                         scan_rows: dict[int, int], map_T_lidar_at: object, raw_res: tuple[int, int],
-                         extrinsic_name: str = "imgl_T_ouster") -> int:
-    """Both files for `camera` (module docstring); `cam_T_ouster` (4, 4) is stored as `extrinsic_name`; `scan_rows`
-    maps a decode scan number to its row of `ouster/t`; `map_T_lidar_at(t_ns (N,)) -> (N, 4, 4)` the LiDAR's pose.
-    Returns the label count."""
+                         scan_rows: dict[int, int], map_T_lidar_at: Callable[[np.ndarray], np.ndarray],
+                         raw_res: tuple[int, int], scan_period_s: float, extrinsic_name: str = "imgl_T_ouster") -> int:
+    """Both files for `camera` (module docstring), in one pass over its labels; `cam_T_ouster` (4, 4) is stored as
+    `extrinsic_name`; `scan_rows` maps a decode scan number to its row of `ouster/t`; `map_T_lidar_at(t_ns (N,))
+    -> (N, 4, 4)` the LiDAR's pose; `scan_period_s` the LiDAR's (the reference counts `flow_gap` in scans).
+    Returns the label count (no file is written without labels)."""
     frames = gt_api.frames_table(ground_truth, camera)
     n = frames.num_rows
-    first = next(gt_api.iter_frames(ground_truth, camera), None)
-    if first is None:
+    if n == 0:
         return 0
-    h, w = first.depth_m.shape
+    t_ns, gap_s = np.zeros(n, np.int64), np.zeros(n)
     with h5py.File(depth_path, "w") as dfile, h5py.File(flow_path, "w") as ffile:
-        depth = dfile.create_dataset("depth_cm", (n, h, w), np.uint16, chunks=(1, h, w), **_blosc())
-        flow = ffile.create_dataset("flow_uv", (n, 2, h, w), np.int16, chunks=(1, 2, h, w),
-                                    fillvalue=gt_api.FLOW_INVALID, **_blosc())
-        t_ns, gap_s = np.zeros(n, np.int64), np.zeros(n)
         for i, f in enumerate(gt_api.iter_frames(ground_truth, camera)):
+            if i == 0:
+                h, w = f.depth_m.shape
+                depth = dfile.create_dataset("depth_cm", (n, h, w), np.uint16, chunks=(1, h, w), **_blosc())
+                flow = ffile.create_dataset("flow_uv", (n, 2, h, w), np.int16, chunks=(1, 2, h, w),
+                                            fillvalue=gt_api.FLOW_INVALID, **_blosc())
+                dfile["K_rect"], dfile["R3"] = f.K, f.rect_R_cam
             depth[i] = gt_api.encode_depth_cm(f.depth_m)
             flow[i] = gt_api.encode_flow(f.flow_px).transpose(2, 0, 1)
             t_ns[i], gap_s[i] = f.t_ns, (f.flow_t_ns - f.t_ns) / 1e9
-        dfile["K_rect"] = first.K
-        dfile["R3"] = first.rect_R_cam
         dfile[extrinsic_name] = cam_T_ouster
         dfile["raw_res"] = np.array(raw_res, np.int32)
-        dfile.create_dataset("poses", data=np.asarray(map_T_lidar_at(t_ns), np.float32), **_blosc())  # type: ignore[operator]
+        dfile.create_dataset("poses", data=np.asarray(map_T_lidar_at(t_ns), np.float32), **_blosc())
         dfile["timestamps"] = t_ns / 1e9
         dfile["lidar_indices"] = np.array([scan_rows[int(s)] for s in frames.column("lidar_scan").to_numpy()],
                                           np.int64)
@@ -65,9 +66,9 @@ def write_depth_and_flow(depth_path: Path, flow_path: Path, ground_truth: Path, 
         dfile.attrs.update({"depth_scale_cm": gt_api.DEPTH_SCALE_PER_M, "n_scans": n, "octo_note":
                             "labels at the RGB frame's mid-exposure time (timestamps are frame times); one per "
                             "scan with a left frame within 50 ms; poses from octo odometry"})
-        ffile.attrs.update({"flow_gap": int(round(float(np.median(gap_s)) / 0.1)), "flow_scale": gt_api.FLOW_SCALE,
-                            "flow_invalid": gt_api.FLOW_INVALID, "n_scans": n,
-                            "octo_flow_gap_s": float(np.median(gap_s)),
+        gap = float(np.median(gap_s))
+        ffile.attrs.update({"flow_gap": round(gap / scan_period_s), "flow_scale": gt_api.FLOW_SCALE,
+                            "flow_invalid": gt_api.FLOW_INVALID, "n_scans": n, "octo_flow_gap_s": gap,
                             "octo_note": "forward static-scene flow to the frame flow_gap_s later, 1/8 px; flow_gap "
-                                         "in 10 Hz scans as the reference counts it"})
+                                         "in LiDAR scans as the reference counts it"})
     return n

@@ -22,6 +22,7 @@ import h5py
 import hdf5plugin
 import numpy as np
 
+from pipeline.camera_geometry import intrinsics
 from pipeline.errors import OctoError
 from schemas.rig import CameraModel
 from stages.clock_sync.api import iter_events_on_main
@@ -49,7 +50,7 @@ def _append(ds: h5py.Dataset, values: np.ndarray) -> None:
 
 def calibration(group: h5py.Group, camera: CameraModel) -> None:
     """`intrinsics`, `dist_coeffs` (radtan 4) and `resolution` of a raw camera into `group` (k3 in an attr)."""
-    group["intrinsics"] = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+    group["intrinsics"] = intrinsics(camera)
     group["dist_coeffs"] = np.asarray(camera.distortion[:4], np.float64)
     group["resolution"] = np.array([camera.width, camera.height], np.int32)
     group.attrs["dist_k3"] = float(camera.distortion[4]) if len(camera.distortion) > 4 else 0.0

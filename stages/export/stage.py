@@ -23,7 +23,7 @@ import numpy as np
 from pipeline.config import to_jsonable
 from pipeline.errors import OctoError
 from pipeline.release_schema import validate_release
-from pipeline.rig_bundle import load_rig
+from pipeline.rig_bundle import body_T_sensor, load_rig
 from pipeline.shards import ShardWriter
 from pipeline.stage_contract import StageInputs
 from schemas.rig import Rig
@@ -51,7 +51,7 @@ def _names(rig: Rig, rig_dir: Path) -> ReleaseNames:
     return names
 
 
-def _write_data(path: Path, paths: dict[str, Path], rig: Rig, names: ReleaseNames,
+def _write_data(path: Path, paths: dict[str, Path], traj: odometry_api.Trajectory, rig: Rig, names: ReleaseNames,
                 writer: ShardWriter) -> list[str]:
     """data.h5; returns the sensors with dropouts."""
     decoded, synced = paths["decoded"], paths["synced"]
@@ -62,8 +62,8 @@ def _write_data(path: Path, paths: dict[str, Path], rig: Rig, names: ReleaseName
     with h5py.File(path, "w") as f:
         writer.set_info(FILES, calib=data_h5.write_calib(f, rig, names))
         writer.count(FILES, "vectornav_samples", data_h5.write_vectornav(f, synced, names.imu))
-        writer.count(FILES, "scans", data_h5.write_ouster(f, decoded, synced, paths["odometry"], rig, names.lidar,
-                                                          names.rgb.get("left")))
+        writer.count(FILES, "scans", data_h5.write_ouster(f, decoded, synced, paths["odometry"], traj, rig,
+                                                          names.lidar, names.rgb.get("left")))
         for side, sensor in names.rgb.items():
             unmapped = data_h5.write_images(f, decoded, synced, rig, sensor, side)
             writer.count(FILES, f"img_{side}_frames_without_main_time", unmapped)
@@ -73,7 +73,7 @@ def _write_data(path: Path, paths: dict[str, Path], rig: Rig, names: ReleaseName
             writer.count(FILES, "gps_fixes", data_h5.write_gps(f, synced, f"{names.gps}/fix"))
         if names.can and f"{names.can}/signals" in tables:
             writer.set_info(FILES, car=data_h5.write_car(f, synced, f"{names.can}/signals"))
-        data_h5.write_ours(f, synced, paths["odometry"])
+        data_h5.write_ours(f, synced, traj)
     return sorted(set(dropouts))
 
 
@@ -91,36 +91,35 @@ def _write_events(path: Path, p: ExportParams, paths: dict[str, Path], rig: Rig,
             writer.count(FILES, f"ev_{side}_dropped_before_main_zero", counts.before_main_zero)
 
 
-def _write_ground_truth(paths: dict[str, Path], rig: Rig, names: ReleaseNames, writer: ShardWriter) -> int:
-    """The left RGB camera's depth and flow files (released names) and each event camera's (ours); returns the
-    left RGB label count."""
+def _write_ground_truth(paths: dict[str, Path], traj: odometry_api.Trajectory, rig: Rig, names: ReleaseNames,
+                        writer: ShardWriter) -> None:
+    """The left RGB camera's depth and flow files (released names) and each event camera's (ours)."""
     assert names.lidar is not None
     labelled = gt_api.cameras(paths["ground_truth"])
-    traj = odometry_api.trajectory(paths["odometry"])
-    index = synced_api.lidar_scan_index(paths["synced"], names.lidar).column("scan").to_numpy()
-    scan_rows = {int(s): i for i, s in enumerate(index.tolist())}
-    body_T_lidar = np.asarray(rig.sensors[names.lidar].body_T_sensor, np.float64).reshape(4, 4)
+    index = synced_api.lidar_scan_index(paths["synced"], names.lidar)
+    scan_rows = {int(s): i for i, s in enumerate(index.column("scan").to_numpy().tolist())}
+    last_t_ns = index.column("last_t_ns").to_numpy()[index.column("n_mapped_columns").to_numpy() > 0]
+    scan_period_s = float(np.median(np.diff(last_t_ns))) / 1e9
+    body_T_lidar = body_T_sensor(rig, names.lidar)
     files = [(names.rgb["left"], "rgb_left_rect_depth.h5", "flow.h5", "imgl_T_ouster")]
     files += [(s, f"ev_{side}_rect_depth.h5", f"ev_{side}_flow.h5", f"ev{side[0]}_T_ouster")
               for side, s in names.events.items()]
-    counts = {}
     for sensor, depth_name, flow_name, extrinsic in files:
         if sensor not in labelled:
             writer.warn(f"export: {paths['ground_truth']} has no labels for {sensor}; no {depth_name}")
             continue
         camera = rig.sensors[sensor].camera
         assert camera is not None
-        body_T_cam = np.asarray(rig.sensors[sensor].body_T_sensor, np.float64).reshape(4, 4)
-        counts[sensor] = write_depth_and_flow(
+        body_T_cam = body_T_sensor(rig, sensor)
+        labels = write_depth_and_flow(
             writer.add_file(FILES, depth_name), writer.add_file(FILES, flow_name), paths["ground_truth"], sensor,
             np.linalg.inv(body_T_cam) @ body_T_lidar, scan_rows, lambda t_ns: traj.poses_at(t_ns) @ body_T_lidar,
-            (camera.width, camera.height), extrinsic)
-        writer.count(FILES, f"{depth_name.removesuffix('.h5')}_labels", counts[sensor])
-    return counts.get(names.rgb["left"], 0)
+            (camera.width, camera.height), scan_period_s, extrinsic)
+        writer.count(FILES, f"{depth_name.removesuffix('.h5')}_labels", labels)
 
 
-def _metadata(sequence: str, rig: Rig, paths: dict[str, Path], dropouts: list[str], data_path: Path) -> dict:
-    traj = odometry_api.trajectory(paths["odometry"])
+def _metadata(sequence: str, rig: Rig, paths: dict[str, Path], traj: odometry_api.Trajectory, dropouts: list[str],
+              data_path: Path) -> dict:
     lin, _ = traj.velocities_at(traj.t_ns)
     with h5py.File(data_path, "r") as f:
         scan_t = f["ouster/t"][()]
@@ -143,12 +142,13 @@ def run(params: ExportParams, inputs: StageInputs, out: Path) -> int:
     sequence = out.resolve().parent.name
     with ShardWriter(out, STAGE_NAME, to_jsonable(p), paths) as writer:
         data_path = writer.add_file(FILES, "data.h5")
-        dropouts = _write_data(data_path, paths, rig, names, writer)
+        traj = odometry_api.trajectory(paths["odometry"])
+        dropouts = _write_data(data_path, paths, traj, rig, names, writer)
         _write_events(writer.add_file(FILES, "events.h5"), p, paths, rig, names, writer)
-        _write_ground_truth(paths, rig, names, writer)
+        _write_ground_truth(paths, traj, rig, names, writer)
         for side, sensor in names.rgb.items():
             shutil.copyfile(decoded_api.video_path(paths["decoded"], sensor), writer.add_file(FILES, f"img_{side}.mp4"))
-        record = _metadata(sequence, rig, paths, dropouts, data_path)
+        record = _metadata(sequence, rig, paths, traj, dropouts, data_path)
         writer.add_file(FILES, "metadata.jsonl").write_text(json.dumps(record, sort_keys=True) + "\n")
         problems = [m for ps in validate_release(writer.path).values() for m in ps]
         if problems:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import pickle
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ class TrainedMae:
     sha256: str
     path: Path
 
-    @property
+    @cached_property
     def tokenizer_configs(self) -> dict[Modality, TokenizerConfig]:
         """The tokenizer preset of each modality (the input sizes `fit_input` resizes to)."""
         return {s.name: tokenizer_preset(s.name, self.preset) for s in self.config.modalities}  # type: ignore[arg-type]

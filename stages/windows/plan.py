@@ -114,6 +114,13 @@ def imu_grid_ns(t0_ns: int, samples: int, window_ns: int) -> np.ndarray:
     return t0_ns + (np.arange(samples, dtype=np.int64) * window_ns) // samples
 
 
+def imu_span(first_slot_ns: int, last_slot_ns: int, rules: PlanRules) -> tuple[int, int]:
+    """(first, last) IMU grid time (ns) of a window: `imu_window_ns` centred on the middle of its first and last
+    slot times."""
+    t0 = (first_slot_ns + last_slot_ns) // 2 - rules.imu_window_ns // 2
+    return t0, int(imu_grid_ns(t0, rules.imu_samples, rules.imu_window_ns)[-1])
+
+
 def imu_sample_range(imu_t_ns: np.ndarray, t0_ns: int, t_last_ns: int) -> tuple[int, int]:
     """(lo, hi) indices of the raw IMU samples that linear interpolation onto [t0_ns, t_last_ns] reads: the last
     sample at or before t0_ns to the first at or after t_last_ns (lo < 0 or hi >= len: the span is not covered)."""
@@ -156,8 +163,7 @@ def plan_windows(inputs: PlanInputs, rules: PlanRules,
         scan_t = inputs.scan_t_ns[np.maximum(pos, 0)]
         rgb_i = nearest_index(inputs.rgb_t_ns, scan_t)
         slot_t = inputs.rgb_t_ns[np.maximum(rgb_i, 0)] if rgb_i[0] >= 0 else scan_t
-        t0 = (int(slot_t[0]) + int(slot_t[-1])) // 2 - rules.imu_window_ns // 2
-        t_last = int(imu_grid_ns(t0, rules.imu_samples, rules.imu_window_ns)[-1])
+        t0, t_last = imu_span(int(slot_t[0]), int(slot_t[-1]), rules)
         split = _split_of(t0, inputs, rules)
         if int(slot_t[0]) < next_allowed[split]:
             continue

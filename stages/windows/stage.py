@@ -32,7 +32,7 @@ from pipeline.camera_geometry import rectified_cameras
 from pipeline.config import to_jsonable
 from pipeline.errors import ConfigError, OctoError
 from pipeline.progress import progress
-from pipeline.rig_bundle import load_rig, pick_sensor
+from pipeline.rig_bundle import body_T_sensor, load_rig, pick_sensor
 from pipeline.shards import ShardWriter
 from pipeline.stage_contract import StageInputs
 from schemas.rig import Rig
@@ -81,10 +81,6 @@ def pick_sensors(p: WindowsParams, rig: Rig) -> Sensors:
         imu=pick_sensor(rig, "vectornav_imu", p.imu, "windows.imu"),
         can=pick_sensor(rig, "can", p.can, "windows.can") if p.can or has_can else None,
     )
-
-
-def _body_T(rig: Rig, name: str) -> np.ndarray:
-    return np.asarray(rig.sensors[name].body_T_sensor, np.float64).reshape(4, 4)
 
 
 class Caches:
@@ -144,7 +140,7 @@ class WindowSources:
         if "ground_truth" in self.paths:
             labelled = gt_api.frames_table(self.paths["ground_truth"], self.sensors.rgb).column("frame").to_numpy()
             self.gt_frames = set(labelled.astype(np.int64).tolist())
-        body_T_lidar = _body_T(self.rig, self.sensors.lidar)
+        body_T_lidar = body_T_sensor(self.rig, self.sensors.lidar)
         self.lidar_origin_body_m = body_T_lidar[:3, 3]
         self.square_rgb = SquareSampler.for_grid(self.rgb_cam.height, self.rgb_cam.width, p.image_px,
                                                  self.rgb_cam.K, to_source=self.rgb_cam)
@@ -164,7 +160,7 @@ class WindowSources:
         t_ns = t.column("t_ns").to_numpy().astype(np.int64)
         values = np.stack([t.column(c).to_numpy().astype(np.float64) for c in cols[1:]], axis=1)
         order = np.argsort(t_ns, kind="stable")
-        R = _body_T(self.rig, self.sensors.imu)[:3, :3]
+        R = body_T_sensor(self.rig, self.sensors.imu)[:3, :3]
         v = values[order]
         return t_ns[order], np.concatenate([v[:, :3] @ R.T, v[:, 3:] @ R.T], axis=1)
 

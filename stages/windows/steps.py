@@ -23,7 +23,7 @@ import numpy as np
 
 from pipeline.stage_contract import StageInputs
 from stages.windows.params import WindowsParams
-from stages.windows.plan import imu_covered, imu_grid_ns, imu_sample_range, nearest_index
+from stages.windows.plan import imu_covered, imu_sample_range, imu_span, nearest_index
 from stages.windows.stage import WindowSources
 
 BREAKS = ("missing_scan", "no_rgb_frame", "no_event_frame")  # why a step is broken (as `plan.REJECT_REASONS`)
@@ -90,8 +90,7 @@ class StepReader:
         """(first IMU grid time ns, (T, 6) float32 body-frame IMU) of the window of `frames` steps ending at step k
         (the windows stage's rule); the array is None when the raw IMU does not cover it within the gap rule."""
         r = self.rules
-        t0 = (int(self.plan.t_ns[k - frames + 1]) + int(self.plan.t_ns[k])) // 2 - r.imu_window_ns // 2
-        t_last = int(imu_grid_ns(t0, r.imu_samples, r.imu_window_ns)[-1])
+        t0, t_last = imu_span(int(self.plan.t_ns[k - frames + 1]), int(self.plan.t_ns[k]), r)
         lo, hi = imu_sample_range(self.src.imu_t_ns, t0, t_last)
         if not imu_covered(self.src.imu_t_ns, lo, hi, r.imu_max_gap_ns):
             return t0, None

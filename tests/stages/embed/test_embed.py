@@ -15,7 +15,14 @@ import torch
 
 from models.masking import full_masks
 from pipeline.errors import OctoError
-from stages.embed.api import iter_embeddings, latency_table, modalities, read_embeddings, steps_table
+from stages.embed.api import (
+    iter_embeddings,
+    latency_table,
+    modalities,
+    open_embeddings,
+    read_embeddings,
+    steps_table,
+)
 from stages.embed.params import EmbedParams
 from stages.embed.stage import run
 from stages.train_mae.api import TrainedMae, load_mae
@@ -69,7 +76,8 @@ def test_every_step_has_a_row_and_the_read_api_agrees(embedded: Path) -> None:
     first = unbroken[0]  # the recording's first scans may have no RGB frame yet
     assert reasons[first:first + 7] == ["warming_up"] * 7 and table["embedded"][first + 7]
     t_ns, pooled = read_embeddings(embedded)
-    assert pooled.shape == (len(embedded_steps), 4, load_dim(embedded)) and pooled.dtype == np.float32
+    dim = int(open_embeddings(embedded).streams["steps"]["info"]["dim"])
+    assert pooled.shape == (len(embedded_steps), 4, dim) and pooled.dtype == np.float32
     assert np.array_equal(t_ns, np.asarray(table["t_ns"])[embedded_steps])
     assert np.isfinite(pooled).all()
     parts = list(iter_embeddings(embedded))
@@ -79,12 +87,6 @@ def test_every_step_has_a_row_and_the_read_api_agrees(embedded: Path) -> None:
     latency = latency_table(embedded).to_pydict()
     assert len(latency["step"]) == sum(r not in BREAKS for r in table["reason"])
     assert all(ms > 0 for ms in latency["latency_ms"])
-
-
-def load_dim(embedded: Path) -> int:
-    from stages.embed.api import open_embeddings
-
-    return int(open_embeddings(embedded).streams["steps"]["info"]["dim"])
 
 
 def test_a_step_equals_the_full_encoder_on_the_coinciding_training_window(embedded: Path,
